@@ -1,0 +1,79 @@
+"""Command line of the object library.
+
+    python -m nonprehensile_gym.objects generate [--out data/meshes/procedural44] [--seed 0]
+    python -m nonprehensile_gym.objects generate --pool 10 --out ~/pool   # extra train instances
+    python -m nonprehensile_gym.objects import SRC [DEST] [--jobs 2] [--recompute-hulls]
+    python -m nonprehensile_gym.objects list [SET] [--split train]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from nonprehensile_gym.objects.decompose import CoacdParams
+from nonprehensile_gym.objects.library import DEFAULT_SET, load_object_set, user_data_dir
+from nonprehensile_gym.objects.stable_poses import DropSettings
+
+_REPO_SET = Path(__file__).resolve().parents[2] / "data" / "meshes" / DEFAULT_SET
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m nonprehensile_gym.objects", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    gen = sub.add_parser("generate", help="generate procedural44 (or a procedural pool)")
+    gen.add_argument("--out", type=Path, default=None, help=f"output folder (default {_REPO_SET})")
+    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--pool", type=int, default=0, metavar="N",
+                     help="instead of the benchmark, N extra train instances per category")  # fmt: skip
+    gen.add_argument("--categories", nargs="+", default=None, help="pool categories (default: train's)")
+    gen.add_argument("--jobs", type=int, default=1)
+
+    imp = sub.add_parser("import", help="import a folder of meshes + manifest.json")
+    imp.add_argument("src", type=Path)
+    imp.add_argument("dest", type=Path, nargs="?", default=None,
+                     help=f"destination set folder (default {user_data_dir()}/<src name>)")  # fmt: skip
+    imp.add_argument("--objects", nargs="+", default=None, help="import only these objects")
+    imp.add_argument("--recompute-hulls", action="store_true", help="run CoACD even where hulls are given")
+    imp.add_argument("--drops", type=int, default=DropSettings.drops, help="drops of the stable-pose search")
+    imp.add_argument("--jobs", type=int, default=1)
+
+    ls = sub.add_parser("list", help="list a set's objects")
+    ls.add_argument("set", nargs="?", default=DEFAULT_SET)
+    ls.add_argument("--split", default="all")
+
+    args = parser.parse_args(argv)
+    if args.command == "generate":
+        from nonprehensile_gym.objects.generate import generate_set
+        from nonprehensile_gym.objects.procedural import benchmark_specs, pool_specs
+
+        if args.pool:
+            if args.out is None:
+                parser.error("--pool needs --out (pools are not committed with the benchmark)")
+            specs = pool_specs(args.pool, args.categories)
+        else:
+            specs = benchmark_specs()
+        out = args.out or _REPO_SET
+        reports = generate_set(out, seed=args.seed, specs=specs, jobs=args.jobs)
+        print(f"wrote {len(reports)} objects to {out}")
+    elif args.command == "import":
+        from nonprehensile_gym.objects.importer import import_set
+
+        dest = args.dest or user_data_dir() / args.src.resolve().name
+        reports = import_set(args.src, dest, names=args.objects, use_hulls=not args.recompute_hulls,
+                             coacd=CoacdParams(), drops=DropSettings(drops=args.drops), jobs=args.jobs)  # fmt: skip
+        print(f"imported {len(reports)} objects to {dest}")
+    else:
+        objects = load_object_set(args.set)
+        for name in objects.names(args.split):
+            a = objects[name]
+            print(f"{a.name:60s} {a.category:16s} {a.split:16s} parts={a.metadata['collision']['part_count']:2d} "
+                  f"poses={len(a.stable_poses)}")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,47 @@
+"""Shared fixtures: the object sets under test.
+
+``housekeep44`` is imported data (never committed): tests that need it skip with the
+command that imports it when it is not on the search path.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from nonprehensile_gym.objects import available_sets, load_object_set
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+SHARED_HOUSEKEEP = Path(__file__).resolve().parents[2] / "shared" / "housekeep44"
+"""The scanned source set beside the checkout (read-only), if this machine has it."""
+
+SET_NAMES = ("procedural44", "housekeep44")
+
+
+def require_set(name: str):
+    if name not in available_sets():
+        pytest.skip(
+            f"object set {name!r} is not imported; run: python -m nonprehensile_gym.objects import "
+            f"{SHARED_HOUSEKEEP} (or set NONPREHENSILE_GYM_OBJECT_SETS to the folder holding it)"
+        )
+    return load_object_set(name)
+
+
+@pytest.fixture(params=SET_NAMES, scope="session")
+def object_set(request):
+    return require_set(request.param)
+
+
+@pytest.fixture(scope="session")
+def procedural44():
+    return load_object_set("procedural44")
+
+
+@pytest.fixture(scope="session")
+def housekeep_source() -> Path:
+    if not (SHARED_HOUSEKEEP / "manifest.json").is_file():
+        pytest.skip(f"the scanned source set is not at {SHARED_HOUSEKEEP}")
+    return SHARED_HOUSEKEEP
