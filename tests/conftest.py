@@ -45,3 +45,18 @@ def housekeep_source() -> Path:
     if not (SHARED_HOUSEKEEP / "manifest.json").is_file():
         pytest.skip(f"the scanned source set is not at {SHARED_HOUSEKEEP}")
     return SHARED_HOUSEKEEP
+
+
+@pytest.fixture(scope="session")
+def gl_available():
+    """Skip unless MuJoCo can open an OpenGL context (EGL/OSMesa on a headless machine)."""
+    import mujoco
+
+    try:
+        model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='.1'/></worldbody></mujoco>")
+        with mujoco.Renderer(model, 8, 8) as renderer:
+            renderer.update_scene(mujoco.MjData(model))
+            renderer.render()
+    except Exception as e:  # any backend failure means: no rendering here
+        pytest.skip(f"no OpenGL for MuJoCo's renderer (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {e}")
+    return True

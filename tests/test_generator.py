@@ -90,7 +90,7 @@ def test_benchmark_specs_follow_the_hacman_structure():
     specs = benchmark_specs()
     assert len(specs) == 44 and len({s.name for s in specs}) == 44
     assert [sum(c.values()) for c in BENCHMARK_COUNTS.values()] == [32, 7, 5]
-    assert set(FAMILIES) == {c for counts in BENCHMARK_COUNTS.values() for c in counts}
+    assert set(FAMILIES) - {"cube"} == {c for counts in BENCHMARK_COUNTS.values() for c in counts}
     # unseen instances are new draws of train families, never a train instance again
     train = {(s.category, s.index) for s in specs if s.split == "train"}
     unseen = [(s.category, s.index) for s in specs if s.split == "unseen_instance"]

@@ -1,6 +1,6 @@
 """Command line of the object library.
 
-    python -m nonprehensile_gym.objects generate [--out data/meshes/procedural44] [--seed 0]
+    python -m nonprehensile_gym.objects generate [--set procedural44|cube] [--out DIR] [--seed 0]
     python -m nonprehensile_gym.objects generate --pool 10 --out ~/pool   # extra train instances
     python -m nonprehensile_gym.objects import SRC [DEST] [--jobs 2] [--recompute-hulls]
     python -m nonprehensile_gym.objects list [SET] [--split train]
@@ -16,7 +16,7 @@ from nonprehensile_gym.objects.decompose import CoacdParams
 from nonprehensile_gym.objects.library import DEFAULT_SET, load_object_set, user_data_dir
 from nonprehensile_gym.objects.stable_poses import DropSettings
 
-_REPO_SET = Path(__file__).resolve().parents[2] / "data" / "meshes" / DEFAULT_SET
+_REPO_SETS = Path(__file__).resolve().parents[2] / "data" / "meshes"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -25,8 +25,10 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
 
     gen = sub.add_parser("generate", help="generate procedural44 (or a procedural pool)")
-    gen.add_argument("--out", type=Path, default=None, help=f"output folder (default {_REPO_SET})")
+    gen.add_argument("--out", type=Path, default=None, help=f"output folder (default {_REPO_SETS}/<set>)")
     gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--set", choices=["procedural44", "cube"], default="procedural44",
+                     help="which committed set to generate (default procedural44)")  # fmt: skip
     gen.add_argument("--pool", type=int, default=0, metavar="N",
                      help="instead of the benchmark, N extra train instances per category")  # fmt: skip
     gen.add_argument("--categories", nargs="+", default=None, help="pool categories (default: train's)")
@@ -48,15 +50,15 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.command == "generate":
         from nonprehensile_gym.objects.generate import generate_set
-        from nonprehensile_gym.objects.procedural import benchmark_specs, pool_specs
+        from nonprehensile_gym.objects.procedural import CUBE_SPECS, benchmark_specs, pool_specs
 
         if args.pool:
             if args.out is None:
                 parser.error("--pool needs --out (pools are not committed with the benchmark)")
             specs = pool_specs(args.pool, args.categories)
         else:
-            specs = benchmark_specs()
-        out = args.out or _REPO_SET
+            specs = benchmark_specs() if args.set == "procedural44" else CUBE_SPECS
+        out = args.out or _REPO_SETS / args.set
         reports = generate_set(out, seed=args.seed, specs=specs, jobs=args.jobs)
         print(f"wrote {len(reports)} objects to {out}")
     elif args.command == "import":

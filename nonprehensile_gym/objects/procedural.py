@@ -382,16 +382,22 @@ def lens(rng: np.random.Generator) -> mf.Manifold:
     return outer - recess + mount
 
 
+def cube(rng: np.random.Generator) -> mf.Manifold:
+    """The HACMan cube task's object: a cube with slightly rounded edges (no random draw)."""
+    return _rounded_box((5.0, 5.0, 5.0), radius=0.25, segments=8)
+
+
 # --------------------------------------------------------------------------- the benchmark
 FAMILIES: dict[str, Callable[[np.random.Generator], mf.Manifold]] = {
     f.__name__: f
     for f in (
         bottle, bowl, camera, can, canister, cup, flashlight, hand_bell, headphone, lego_block,
         mug, pencil_case, pill_bottle, pitcher, plant_container, rubiks_cube, salt_shaker, teapot,
-        lunch_bag, marker, tape, lens,
+        lunch_bag, marker, tape, lens, cube,
     )
 }  # fmt: skip
 """Category name -> parametric family (a function of a seeded generator)."""
+
 
 BENCHMARK_COUNTS: dict[str, dict[str, int]] = {
     "train": {
@@ -421,6 +427,9 @@ class ProceduralSpec:
     split: str
     index: int
 
+
+CUBE_SPECS = [ProceduralSpec("cube", "cube", "train", 0)]
+"""The one-object ``cube`` set of HACMan's cube tasks."""
 
 def benchmark_specs() -> list[ProceduralSpec]:
     """The 44 objects of ``procedural44``. Instances of a category are numbered across

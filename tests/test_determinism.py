@@ -1,0 +1,123 @@
+"""Determinism is a promise: the same seed and actions give the same episode, bit for bit,
+in one process, across environment instances and across processes."""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nonprehensile_gym.env import PoseAlign6DEnv
+
+REPO = Path(__file__).resolve().parents[1]
+SEED = 7
+STEPS = 4
+
+
+def fixed_actions(num_points: int = 400, steps: int = STEPS) -> list[dict]:
+    """Actions that do not depend on the episode (so two runs can be compared)."""
+    rng = np.random.default_rng(1234)
+    return [
+        {"location": int(rng.integers(num_points)), "motion": rng.uniform(-1, 1, 3).astype(np.float32)}
+        for _ in range(steps)
+    ]
+
+
+def _feed(h, value) -> None:
+    if isinstance(value, dict):
+        for key in sorted(value):
+            h.update(key.encode())
+            _feed(h, value[key])
+    elif isinstance(value, np.ndarray):
+        h.update(str(value.dtype).encode() + str(value.shape).encode() + value.tobytes())
+    else:
+        h.update(repr(value).encode())
+
+
+def record(env: PoseAlign6DEnv, seed: int = SEED, actions: list[dict] | None = None, render: bool = False):
+    """Every byte of an episode: observations, rewards, flags, infos (and frames if asked)."""
+    transcript = []
+    obs, info = env.reset(seed=seed)
+    transcript.append((obs, info))
+    for action in actions or fixed_actions():
+        out = env.step(action)
+        transcript.append(out)
+        if render:
+            env.render()
+        if out[2] or out[3]:
+            break
+    return transcript
+
+
+def digest(transcript) -> str:
+    h = hashlib.sha256()
+    for item in transcript:
+        for part in item:
+            _feed(h, part)
+    return h.hexdigest()
+
+
+@pytest.fixture(scope="module")
+def reference_digest():
+    return digest(record(PoseAlign6DEnv(goal="6d")))
+
+
+def test_two_instances_give_identical_episodes(reference_digest):
+    a, b = PoseAlign6DEnv(), PoseAlign6DEnv()
+    assert digest(record(a)) == reference_digest
+    assert digest(record(b)) == reference_digest
+
+
+def test_interleaved_instances_do_not_share_state():
+    """Two environments stepped alternately on the same object never see each other."""
+    kwargs = dict(objects=["mug_00"], scales=(1.0,))
+    a, b, c = PoseAlign6DEnv(**kwargs), PoseAlign6DEnv(**kwargs), PoseAlign6DEnv(**kwargs)
+    ta, tb = [a.reset(seed=1)], [b.reset(seed=1)]
+    for action in fixed_actions():
+        ta.append(a.step(action))
+        tb.append(b.step(action))
+    assert digest(ta) == digest(tb) == digest(record(c, seed=1))
+
+
+def test_reset_with_a_seed_after_any_history_reproduces_the_episode(reference_digest):
+    env = PoseAlign6DEnv()
+    env.reset(seed=99)
+    for action in fixed_actions(steps=2):
+        env.step(action)
+    record(env, seed=3)
+    assert digest(record(env)) == reference_digest
+
+
+def test_episodes_are_identical_across_processes(reference_digest):
+    code = (
+        "import sys; sys.path.insert(0, %r)\n"
+        "from test_determinism import record, digest\n"
+        "from nonprehensile_gym.env import PoseAlign6DEnv\n"
+        "print(digest(record(PoseAlign6DEnv(goal='6d'))))\n"
+    ) % str(REPO / "tests")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, cwd=REPO)
+    assert out.stdout.strip().splitlines()[-1] == reference_digest
+
+
+def test_different_seeds_give_different_episodes(reference_digest):
+    assert digest(record(PoseAlign6DEnv(), seed=SEED + 1)) != reference_digest
+
+
+def test_noisy_observations_are_deterministic_too():
+    noise = {"depth_std": 0.002, "dropout": 0.1}
+    a = record(PoseAlign6DEnv(depth_noise=noise), actions=fixed_actions(steps=1))
+    b = record(PoseAlign6DEnv(depth_noise=noise), actions=fixed_actions(steps=1))
+    clean = record(PoseAlign6DEnv(), actions=fixed_actions(steps=1))
+    assert digest(a) == digest(b) != digest(clean)
+
+
+def test_rendering_never_changes_the_simulation(reference_digest, gl_available):
+    env = PoseAlign6DEnv(render_mode="rgb_array", render_size=(96, 128))
+    transcript = record(env, render=True)
+    frame = env.render()
+    assert frame.shape == (96, 128, 3) and frame.dtype == np.uint8 and frame.std() > 0
+    assert digest(transcript) == reference_digest
