@@ -17,7 +17,13 @@ Modules, in the direction data flows:
     policies       a scripted planar pusher
 """
 
-from nonprehensile_gym.registration import ENV_IDS, register_envs
+import warnings
+
+# dm_control probes GLFW at import; on a headless machine that only means "no window",
+# which this package never needs (observations are ray-cast; rendering uses EGL/OSMesa)
+warnings.filterwarnings("ignore", message=r".*DISPLAY environment variable is missing.*")
+
+from nonprehensile_gym.registration import ENV_IDS, register_envs  # noqa: E402
 
 __version__ = "0.1.0"
 

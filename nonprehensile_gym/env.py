@@ -79,7 +79,7 @@ class PoseAlign6DEnv(gym.Env):
     An object (uniformly from the split, or from ``objects``) at a scale factor uniformly
     from {0.8, 0.9, 1.0, 1.1, 1.2}, with random orientation and x, y, dropped onto the
     floor and settled. The goal is checked to be at rest (simulated 0.2 s; replaced by where
-    it settles if it moves). A planar goal is re-drawn while the episode would start solved.
+    it settles if it moves). A goal is re-drawn while the episode would start solved.
 
     ## Episode End
     - Termination: success, d < 0.03 m.
@@ -214,6 +214,7 @@ class PoseAlign6DEnv(gym.Env):
         info.update(self.task.info())
         if error is not None:
             info["is_success"] = False
+            info["observed_flow_distance"] = float("nan")  # nothing was observed
             if not np.isfinite(info["distance"]):
                 info["distance"] = FLOW_BOUND
         return obs, info

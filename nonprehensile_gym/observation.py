@@ -135,12 +135,35 @@ class DepthCameras:
             bg_geom, bg_dist = _cast(model, data, origin, rays[background], arena_only, normals=False)[:2]
             slot = np.full(len(rays), -1)
             slot[background] = np.arange(len(background))
-            self._cameras.append(_Camera(origin, rays, background, slot, (bg_geom >= 0) & (bg_dist >= 0), bg_dist))
+            self._cameras.append(_Camera(origin, rays, np.ascontiguousarray(rays[background]), slot,
+                                         (bg_geom >= 0) & (bg_dist >= 0), bg_dist))  # fmt: skip
         self._groups = np.array(VISIBLE_TO_CAMERAS, dtype=np.uint8)
+        # Without noise the background differs from the static arena cast only where the
+        # object hides it, so its voxelisation is prepared once: per observation the hidden
+        # points are dropped and the voxel means re-summed (same points, same order: the
+        # same result as voxelising from scratch).
+        points, self._static_offsets = [], []
+        for cam in self._cameras:
+            self._static_offsets.append(sum(len(p) for p in points))
+            points.append(cam.origin + cam.background_rays * cam.background_dist[:, None])
+        points = np.concatenate(points)
+        usable = np.concatenate([c.background_hit for c in self._cameras]) & _inside_crop(points)
+        cells = np.floor(points / BACKGROUND_VOXEL).astype(np.int64)
+        cells -= cells[usable].min(axis=0) if usable.any() else 0
+        span = cells[usable].max(axis=0) + 1 if usable.any() else np.ones(3, np.int64)
+        keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
+        voxel_of = np.full(len(points), -1)
+        if usable.any():
+            _, voxel_of[usable] = np.unique(keys[usable], return_inverse=True)
+        self._static_points, self._static_usable, self._static_voxel = points, usable, voxel_of
 
     def cast(self, model: mujoco.MjModel, data: mujoco.MjData, object_geom: int, rng: np.random.Generator,
-             noise: DepthNoise = DepthNoise()):  # fmt: skip
+             noise: DepthNoise = DepthNoise(), hidden: np.ndarray | None = None):  # fmt: skip
         """Cast the rays of every camera (after ``mj_forward``).
+
+        Args:
+            hidden: optional (all cameras' background rays,) bool, set True where the
+                object hides the static arena.
 
         Returns:
             (object points (K, 3) m, their unit normals (K, 3) facing the camera,
@@ -151,7 +174,7 @@ class DepthCameras:
         box_centre, box_half = model.geom_aabb[object_geom, :3], model.geom_aabb[object_geom, 3:] + 1e-4
         radius = mesh_radius(model, object_geom) + 1e-4
         obj_points, obj_normals, background = [], [], []
-        for cam in self._cameras:
+        for k, cam in enumerate(self._cameras):
             near = np.flatnonzero(_rays_pass_sphere(cam.origin, cam.rays, centre, radius))
             # then the mesh's bounding box, in the geom frame (tighter for long objects)
             local_origin = (cam.origin - centre) @ frame - box_centre
@@ -167,6 +190,8 @@ class DepthCameras:
             mine = slots >= 0
             bg_hit[slots[mine]] = hit[mine] & ~on_object[mine]
             bg_dist[slots[mine]] = dist[mine]
+            if hidden is not None:
+                hidden[self._static_offsets[k] + slots[mine & on_object]] = True
             dist, keep = _noisy(dist, on_object, noise, rng)
             bg_dist, bg_keep = _noisy(bg_dist, bg_hit, noise, rng)
             normal = normal[keep]
@@ -174,17 +199,22 @@ class DepthCameras:
             normal[flip] *= -1.0
             obj_points.append(cam.origin + rays[keep] * dist[keep, None])
             obj_normals.append(normal)
-            bg_rays = cam.rays[cam.background[bg_keep]]
-            background.append(cam.origin + bg_rays * bg_dist[bg_keep, None])
+            background.append(cam.origin + cam.background_rays[bg_keep] * bg_dist[bg_keep, None])
         return np.concatenate(obj_points), np.concatenate(obj_normals), np.concatenate(background)
 
     def point_cloud(self, model, data, object_geom: int, rng: np.random.Generator,
                     noise: DepthNoise = DepthNoise()) -> PointCloud:  # fmt: skip
         """Cast, crop to the bin, segment and voxel-downsample."""
-        obj, obj_normals, background = self.cast(model, data, object_geom, rng, noise)
+        if noise.active:
+            obj, obj_normals, background = self.cast(model, data, object_geom, rng, noise)
+            background, _ = voxel_downsample(background[_inside_crop(background)], BACKGROUND_VOXEL)
+        else:
+            hidden = np.zeros(len(self._static_points), dtype=bool)
+            obj, obj_normals, _ = self.cast(model, data, object_geom, rng, noise, hidden=hidden)
+            keep = self._static_usable & ~hidden
+            background = _voxel_means(self._static_points[keep], self._static_voxel[keep])
         keep = _inside_crop(obj)
         obj, obj_normals = voxel_downsample(obj[keep], OBJECT_VOXEL, obj_normals[keep])
-        background, _ = voxel_downsample(background[_inside_crop(background)], BACKGROUND_VOXEL)
         return PointCloud(obj, obj_normals, background)
 
 
@@ -194,8 +224,8 @@ class _Camera:
 
     origin: np.ndarray  # (3,) m
     rays: np.ndarray  # (R, 3) unit directions
-    background: np.ndarray  # (B,) indices into rays of the background (strided) pixels
-    slot: np.ndarray  # (R,) position of each ray in ``background``, or -1
+    background_rays: np.ndarray  # (B, 3) the rays of the background (strided) pixels
+    slot: np.ndarray  # (R,) position of each ray among the background rays, or -1
     background_hit: np.ndarray  # (B,) the static arena cast: did the ray hit
     background_dist: np.ndarray  # (B,) and at what depth, m
 
@@ -234,11 +264,11 @@ def _inside_crop(points: np.ndarray) -> np.ndarray:
 
 def _rays_hit_box(origin: np.ndarray, rays: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
     """(N,) whether each unit ray from ``origin`` meets the axis-aligned box (slab test)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / rays
-        t0, t1 = (low - origin) * inv, (high - origin) * inv
-    t_near = np.nanmax(np.minimum(t0, t1), axis=1)
-    t_far = np.nanmin(np.maximum(t0, t1), axis=1)
+    # a zero component becomes a tiny one: its slab is then (-huge, +huge) or empty, as it should
+    inv = 1.0 / np.where(rays == 0.0, 1e-300, rays)
+    t0, t1 = (low - origin) * inv, (high - origin) * inv
+    t_near = np.minimum(t0, t1).max(axis=1)
+    t_far = np.maximum(t0, t1).min(axis=1)
     return (t_far >= np.maximum(t_near, 0.0)) & (t_far <= MAX_RAY_DISTANCE)
 
 
@@ -248,6 +278,17 @@ def _rays_pass_sphere(origin: np.ndarray, rays: np.ndarray, centre: np.ndarray, 
     along = rays @ offset
     closest = np.sum(offset * offset) - along * along
     return (closest <= radius * radius) & (along >= -radius)
+
+
+def _voxel_means(points: np.ndarray, voxel_of: np.ndarray) -> np.ndarray:
+    """Mean point of each occupied voxel, given each point's voxel number (ascending
+    voxel order, as :func:`voxel_downsample`)."""
+    if len(points) == 0:
+        return points.reshape(0, 3)
+    counts = np.bincount(voxel_of)
+    occupied = np.flatnonzero(counts)
+    sums = np.stack([np.bincount(voxel_of, weights=points[:, i])[occupied] for i in range(3)], axis=1)
+    return sums / counts[occupied, None]
 
 
 def voxel_downsample(points: np.ndarray, voxel: float, normals: np.ndarray | None = None):

@@ -20,7 +20,9 @@ GRIPPER_HINGES = ("gripper/hinge_x", "gripper/hinge_y", "gripper/hinge_z")
 FINGER_GEOMS = ("gripper/finger_left", "gripper/finger_right")
 GHOST_BODY = "goal_ghost"
 
-_WARNINGS_THAT_CORRUPT = (
+_BIN_LIMIT = BIN_SIZE / 2 + 0.02  # m: the walls are planes, so beyond this the solver broke
+
+_WARNINGS_THAT_CORRUPT = np.array([
     mujoco.mjtWarning.mjWARN_INERTIA,
     mujoco.mjtWarning.mjWARN_CONTACTFULL,
     mujoco.mjtWarning.mjWARN_CNSTRFULL,
@@ -28,7 +30,7 @@ _WARNINGS_THAT_CORRUPT = (
     mujoco.mjtWarning.mjWARN_BADQVEL,
     mujoco.mjtWarning.mjWARN_BADQACC,
     mujoco.mjtWarning.mjWARN_BADCTRL,
-)
+], dtype=int)  # fmt: skip
 
 
 class PoseAlignPhysics(dm_mujoco.Physics):
@@ -148,13 +150,15 @@ class PoseAlignPhysics(dm_mujoco.Physics):
         d = self.raw_data
         if not (np.isfinite(self._qpos).all() and np.isfinite(self._qvel).all()):
             return "non-finite state (NaN or inf in qpos/qvel)"
-        for w in _WARNINGS_THAT_CORRUPT:
-            if d.warning[w].number > 0:
-                return f"MuJoCo warning {mujoco.mjtWarning(w).name} (step {d.warning[w].lastinfo})"
-        p = self.object_position()
-        half = BIN_SIZE / 2 + 0.02
-        if np.any(np.abs(p[:2] - BIN_CENTER[:2]) > half) or not (BIN_CENTER[2] - 0.02 < p[2] < BIN_CENTER[2] + 1.0):
-            return f"object left the bin (position {np.round(p, 3).tolist()} m)"
+        raised = _WARNINGS_THAT_CORRUPT[d.warning.number[_WARNINGS_THAT_CORRUPT] > 0]
+        if len(raised):
+            w = int(raised[0])
+            return f"MuJoCo warning {mujoco.mjtWarning(w).name} (info {d.warning[w].lastinfo})"
+        i = self._cached_ids["object_qpos"]
+        x, y, z = self._qpos[i : i + 3]
+        if not (abs(x - BIN_CENTER[0]) <= _BIN_LIMIT[0] and abs(y - BIN_CENTER[1]) <= _BIN_LIMIT[1]
+                and BIN_CENTER[2] - 0.02 < z < BIN_CENTER[2] + 1.0):  # fmt: skip
+            return f"object left the bin (position {np.round([x, y, z], 3).tolist()} m)"
         return None
 
 

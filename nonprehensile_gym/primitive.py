@@ -11,7 +11,7 @@ Sequence (fingertip = TCP, n = outward surface normal at the contact point p):
    thresholds for 0.1 s) or 2 s have passed. HACMan always settled 2 s.
 
 Motion is commanded as a linear ramp of the position actuators' setpoints; the actuators'
-force limits bound every push. The simulation's health is checked every ``CHECK_EVERY``
+force limits bound every push. The simulation's health is checked every ``HEALTH_EVERY``
 steps: a diverged state stops the primitive and is reported, never hidden.
 """
 
@@ -26,12 +26,16 @@ from nonprehensile_gym.constants import TIMESTEP
 from nonprehensile_gym.gripper import WORKSPACE_HIGH, WORKSPACE_LOW
 from nonprehensile_gym.physics import PoseAlignPhysics
 
-CHECK_EVERY = 10
-"""Physics steps between setpoint updates and at-rest checks (20 ms)."""
+SETPOINT_EVERY = 25
+"""Physics steps between setpoint updates of a motion ramp (50 ms; the position
+actuators' damping smooths the steps)."""
 
-HEALTH_EVERY = 5
-"""Chunks of ``CHECK_EVERY`` steps between health checks (0.1 s): MuJoCo's warnings and a
-non-finite state persist, so a later check still catches them, at a fifth of the cost."""
+REST_CHECK_EVERY = 10
+"""Physics steps between at-rest checks while settling (20 ms)."""
+
+HEALTH_EVERY = 50
+"""Physics steps between health checks (0.1 s): MuJoCo's warnings and a non-finite state
+persist, so a later check still catches them; every phase also ends with a check."""
 
 
 @dataclass(frozen=True)
@@ -83,16 +87,16 @@ class _Runner:
         self.physics = physics
         self.model, self.data = physics.model.ptr, physics.data.ptr
         self.steps = 0
-        self._chunks = 0
+        self._checked = 0
 
     def step(self, n: int) -> None:
         mujoco.mj_step(self.model, self.data, nstep=n)
         self.steps += n
-        self._chunks += 1
-        if self._chunks % HEALTH_EVERY == 0:
+        if self.steps - self._checked >= HEALTH_EVERY:
             self.check()
 
     def check(self) -> None:
+        self._checked = self.steps
         error = self.physics.divergence()
         if error is not None:
             raise _Diverged(error)
@@ -101,10 +105,10 @@ class _Runner:
         """Ramp the TCP setpoint linearly from where it is to ``target`` over ``duration``."""
         start = self.data.ctrl[:3].copy()
         target = np.clip(target, WORKSPACE_LOW, WORKSPACE_HIGH)
-        chunks = max(1, round(duration / TIMESTEP / CHECK_EVERY))
-        for k in range(1, chunks + 1):
-            self.physics.set_tcp_target(start + (target - start) * (k / chunks))
-            self.step(CHECK_EVERY)
+        updates = max(1, round(duration / TIMESTEP / SETPOINT_EVERY))
+        for k in range(1, updates + 1):
+            self.physics.set_tcp_target(start + (target - start) * (k / updates))
+            self.step(SETPOINT_EVERY)
 
 
 def settle(physics: PoseAlignPhysics, params: PokeParams = PokeParams()) -> tuple[int, str | None]:
@@ -122,11 +126,11 @@ def settle(physics: PoseAlignPhysics, params: PokeParams = PokeParams()) -> tupl
 
 
 def _settle(runner: _Runner, params: PokeParams) -> None:
-    hold = max(1, round(params.rest_hold_time / TIMESTEP / CHECK_EVERY))
-    budget = round(params.max_settle_time / TIMESTEP / CHECK_EVERY)
+    hold = max(1, round(params.rest_hold_time / TIMESTEP / REST_CHECK_EVERY))
+    budget = round(params.max_settle_time / TIMESTEP / REST_CHECK_EVERY)
     calm = 0
     for _ in range(budget):
-        runner.step(CHECK_EVERY)
+        runner.step(REST_CHECK_EVERY)
         calm = calm + 1 if runner.physics.object_at_rest(params.rest_linear_speed, params.rest_angular_speed) else 0
         if calm >= hold:
             break

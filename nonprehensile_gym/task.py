@@ -48,7 +48,7 @@ GOAL_REST_TOLERANCE = (2e-3, np.deg2rad(2.0))
 it settles."""
 
 MAX_GOAL_TRIES = 20
-"""Goals are re-drawn while the episode would start already solved."""
+"""Goals are re-drawn (up to this many times) while the episode would start solved."""
 
 PHYSICS_CACHE = 32
 """Scenes (object, scale) each environment keeps compiled."""
@@ -68,6 +68,7 @@ class Episode:
     reset_steps: int = 0
     object_normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # of the last observation
     object_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    object_flow: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 class PoseAlignTask:
@@ -163,8 +164,6 @@ class PoseAlignTask:
         self.episode = Episode(name, asset.category, asset.split, scale, np.zeros(3), np.array([1.0, 0, 0, 0]),
                                asset.surface_points.astype(np.float64) * scale)  # fmt: skip
 
-        if self.goal == "6d":
-            goal = self._sample_6d_goal(rng, asset, scale, radius)
         # initial pose: a random orientation dropped onto the floor at a random x, y
         quat = random_quaternions(rng, 1)[0]
         position = np.array([*self._random_xy(rng, radius), BIN_CENTER[2] + radius + 0.005])
@@ -173,8 +172,14 @@ class PoseAlignTask:
         self.episode.reset_steps = steps
         if error is not None:
             return error
-        if self.goal == "planar":
-            goal = self._sample_planar_goal(rng, radius)
+        current = physics.object_pose_matrix()
+        for _ in range(MAX_GOAL_TRIES):  # a goal the episode would start at is no task
+            if self.goal == "6d":
+                goal = self._sample_6d_goal(rng, asset, scale, radius)
+            else:
+                goal = self._sample_planar_goal(rng, radius)
+            if not is_success(corresponding_point_distance(self.episode.surface_points, current, pose_matrix(*goal))):
+                break
         self.episode.goal_position, self.episode.goal_quaternion = goal
         physics.set_ghost_pose(*goal)
         mujoco.mj_forward(model, data)
@@ -203,16 +208,10 @@ class PoseAlignTask:
         return self._rested(position, quat)
 
     def _sample_planar_goal(self, rng, radius: float):
-        """The current orientation at a new x, y, far enough not to start solved."""
+        """The current orientation at a new x, y, at rest."""
         physics = self.physics
         quat, z = physics.object_quaternion(), physics.object_position()[2]
-        current = physics.object_pose_matrix()
-        for _ in range(MAX_GOAL_TRIES):
-            position = np.array([*self._random_xy(rng, radius), z])
-            if not is_success(corresponding_point_distance(self.episode.surface_points, current,
-                                                           pose_matrix(position, quat))):  # fmt: skip
-                break
-        return self._rested(position, quat)
+        return self._rested(np.array([*self._random_xy(rng, radius), z]), quat)
 
     def _rested(self, position, quat):
         """Simulate the object alone at the goal pose for ``GOAL_REST_TIME``; if it moves,
@@ -248,6 +247,7 @@ class PoseAlignTask:
         episode.object_points = obj_points
         episode.object_normals = cloud.object_normals[obj_index]
         flow = goal_flow(obj_points, physics.object_pose_matrix(), self.goal_pose_matrix())
+        episode.object_flow = flow
         n = self.num_points
         return {
             "points": np.concatenate([obj_points, cloud.background_points[bg_index]]).astype(np.float32),
@@ -270,7 +270,7 @@ class PoseAlignTask:
         """Diagnostics of the current state (see the environment's docstring)."""
         physics, episode = self.physics, self.episode
         distance = self.distance()
-        flow = goal_flow(episode.object_points, physics.object_pose_matrix(), self.goal_pose_matrix())
+        flow = episode.object_flow  # of the last observation, taken in this same state
         return {
             "is_success": is_success(distance),
             "distance": distance,

@@ -92,3 +92,20 @@ def test_depth_noise_moves_points_and_drops_some():
     assert not np.array_equal(a["points"], b["points"])
     with pytest.raises(ValueError, match="depth_std"):
         DepthNoise(depth_std=-1.0)
+
+
+def test_the_prepared_background_equals_voxelising_the_cast_from_scratch():
+    """Without noise the background voxels come from a once-per-scene cast of the static
+    arena minus what the object hides: bit for bit what a fresh cast gives."""
+    from nonprehensile_gym.observation import BACKGROUND_VOXEL, _inside_crop
+
+    env = PoseAlign6DEnv(split="all")
+    for seed in range(4):
+        env.reset(seed=seed)
+        task = env.task
+        model, data = task.physics.model.ptr, task.physics.data.ptr
+        geom = task.physics._ids()["visual_geom"]
+        prepared = task.cameras.point_cloud(model, data, geom, np.random.default_rng(0)).background_points
+        _, _, fresh = task.cameras.cast(model, data, geom, np.random.default_rng(0))
+        scratch, _ = voxel_downsample(fresh[_inside_crop(fresh)], BACKGROUND_VOXEL)
+        assert np.array_equal(prepared, scratch) and len(scratch) > 400
