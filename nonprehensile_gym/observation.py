@@ -163,7 +163,7 @@ class DepthCameras:
 
         Args:
             hidden: optional (all cameras' background rays,) bool, set True where the
-                object hides the static arena.
+                object hides the static arena; then no background points are returned.
 
         Returns:
             (object points (K, 3) m, their unit normals (K, 3) facing the camera,
@@ -183,24 +183,27 @@ class DepthCameras:
             geom, dist, normal = _cast(model, data, cam.origin, rays, self._groups, normals=True)
             hit = (geom >= 0) & (dist >= 0)
             on_object = hit & (geom == object_geom)
-            # background rays near the object take this cast's result (the object may hide
-            # the arena there); all others keep the static arena depth
-            bg_hit, bg_dist = cam.background_hit.copy(), cam.background_dist.copy()
             slots = cam.slot[near]
             mine = slots >= 0
-            bg_hit[slots[mine]] = hit[mine] & ~on_object[mine]
-            bg_dist[slots[mine]] = dist[mine]
-            if hidden is not None:
+            if hidden is not None:  # the caller re-uses the static arena's voxels
                 hidden[self._static_offsets[k] + slots[mine & on_object]] = True
+            else:
+                # background rays near the object take this cast's result (the object may
+                # hide the arena there); all others keep the static arena depth
+                bg_hit, bg_dist = cam.background_hit.copy(), cam.background_dist.copy()
+                bg_hit[slots[mine]] = hit[mine] & ~on_object[mine]
+                bg_dist[slots[mine]] = dist[mine]
             dist, keep = _noisy(dist, on_object, noise, rng)
-            bg_dist, bg_keep = _noisy(bg_dist, bg_hit, noise, rng)
             normal = normal[keep]
             flip = np.einsum("ij,ij->i", normal, rays[keep]) > 0  # normals face the camera
             normal[flip] *= -1.0
             obj_points.append(cam.origin + rays[keep] * dist[keep, None])
             obj_normals.append(normal)
-            background.append(cam.origin + cam.background_rays[bg_keep] * bg_dist[bg_keep, None])
-        return np.concatenate(obj_points), np.concatenate(obj_normals), np.concatenate(background)
+            if hidden is None:
+                bg_dist, bg_keep = _noisy(bg_dist, bg_hit, noise, rng)
+                background.append(cam.origin + cam.background_rays[bg_keep] * bg_dist[bg_keep, None])
+        background = np.concatenate(background) if background else np.zeros((0, 3))
+        return np.concatenate(obj_points), np.concatenate(obj_normals), background
 
     def point_cloud(self, model, data, object_geom: int, rng: np.random.Generator,
                     noise: DepthNoise = DepthNoise()) -> PointCloud:  # fmt: skip
