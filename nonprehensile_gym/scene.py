@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import mujoco
 from dm_control import mjcf
 
-from nonprehensile_gym.arena import bin_arena
+from nonprehensile_gym.arena import ARENA_GROUP, bin_arena
 from nonprehensile_gym.constants import FRICTION, OBJECT_DENSITY
 from nonprehensile_gym.gripper import GRIPPER_GROUP, HOME, gripper
 from nonprehensile_gym.objects import ObjectAsset, ObjectSet, load_object_set
@@ -77,6 +77,7 @@ def compiled_model(objects: ObjectSet, name: str, scale: float, params: PhysicsP
     return copy.copy(_compiled(str(objects.root), name, float(scale), params))
 
 
-VISIBLE_TO_CAMERAS = tuple(int(g in (0, VISUAL_GROUP)) for g in range(6))
-"""mj_multiRay geom groups: the drawn arena and the object's visual mesh; never the gripper
-(group {}), the collision parts, the collision planes or the ghost.""".format(GRIPPER_GROUP)
+VISIBLE_TO_CAMERAS = tuple(int(g in (ARENA_GROUP, VISUAL_GROUP)) for g in range(6))
+"""mj_multiRay geom groups: the drawn arena and the object's visual mesh; never the gripper,
+the collision parts, the collision planes or the goal ghost."""
+assert GRIPPER_GROUP not in (ARENA_GROUP, VISUAL_GROUP) and GHOST_GROUP not in (ARENA_GROUP, VISUAL_GROUP)
