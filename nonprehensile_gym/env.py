@@ -13,6 +13,7 @@ from nonprehensile_gym.constants import FRICTION, OBJECT_DENSITY, SCALE_FACTORS
 from nonprehensile_gym.objects import ObjectSet
 from nonprehensile_gym.observation import CROP_HIGH, CROP_LOW, DepthNoise, ObservationError
 from nonprehensile_gym.primitive import PokeParams
+from nonprehensile_gym.reward import reward as distance_reward
 from nonprehensile_gym.scene import PhysicsParams
 from nonprehensile_gym.task import PoseAlignTask
 
@@ -187,7 +188,7 @@ class PoseAlign6DEnv(gym.Env):
         obs, info = self._observe(result.error)
         info.update(poke_valid=result.valid, poke_invalid_reason=result.reason, physics_steps=result.steps,
                     settle_steps=result.settle_steps)  # fmt: skip
-        reward = -info["distance"]
+        reward = distance_reward(info["distance"])
         terminated = bool(info["is_success"]) and "physics_error" not in info
         truncated = "physics_error" in info
         self._needs_reset = terminated or truncated

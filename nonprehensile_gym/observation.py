@@ -148,13 +148,8 @@ class DepthCameras:
             points.append(cam.origin + cam.background_rays * cam.background_dist[:, None])
         points = np.concatenate(points)
         usable = np.concatenate([c.background_hit for c in self._cameras]) & _inside_crop(points)
-        cells = np.floor(points / BACKGROUND_VOXEL).astype(np.int64)
-        cells -= cells[usable].min(axis=0) if usable.any() else 0
-        span = cells[usable].max(axis=0) + 1 if usable.any() else np.ones(3, np.int64)
-        keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
         voxel_of = np.full(len(points), -1)
-        if usable.any():
-            _, voxel_of[usable] = np.unique(keys[usable], return_inverse=True)
+        voxel_of[usable] = _voxel_index(points[usable], BACKGROUND_VOXEL)
         self._static_points, self._static_usable, self._static_voxel = points, usable, voxel_of
 
     def cast(self, model: mujoco.MjModel, data: mujoco.MjData, object_geom: int, rng: np.random.Generator,
@@ -215,7 +210,8 @@ class DepthCameras:
             hidden = np.zeros(len(self._static_points), dtype=bool)
             obj, obj_normals, _ = self.cast(model, data, object_geom, rng, noise, hidden=hidden)
             keep = self._static_usable & ~hidden
-            background = _voxel_means(self._static_points[keep], self._static_voxel[keep])
+            sums, counts = _voxel_sums(self._static_points[keep], self._static_voxel[keep])
+            background = sums / counts[:, None]
         keep = _inside_crop(obj)
         obj, obj_normals = voxel_downsample(obj[keep], OBJECT_VOXEL, obj_normals[keep])
         return PointCloud(obj, obj_normals, background)
@@ -283,15 +279,26 @@ def _rays_pass_sphere(origin: np.ndarray, rays: np.ndarray, centre: np.ndarray, 
     return (closest <= radius * radius) & (along >= -radius)
 
 
-def _voxel_means(points: np.ndarray, voxel_of: np.ndarray) -> np.ndarray:
-    """Mean point of each occupied voxel, given each point's voxel number (ascending
-    voxel order, as :func:`voxel_downsample`)."""
+def _voxel_index(points: np.ndarray, voxel: float) -> np.ndarray:
+    """(N,) the number of each point's voxel, voxels numbered in increasing order of their
+    integer coordinates (x, y, z)."""
     if len(points) == 0:
-        return points.reshape(0, 3)
+        return np.zeros(0, dtype=np.int64)
+    cells = np.floor(points / voxel).astype(np.int64)
+    cells -= cells.min(axis=0)
+    span = cells.max(axis=0) + 1
+    keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]  # one int per voxel
+    return np.unique(keys, return_inverse=True)[1].ravel()
+
+
+def _voxel_sums(values: np.ndarray, voxel_of: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per occupied voxel (in voxel order): the sum (V, 3) of ``values`` and the count (V,)."""
+    if len(values) == 0:
+        return values.reshape(0, 3), np.zeros(0, dtype=np.int64)
     counts = np.bincount(voxel_of)
     occupied = np.flatnonzero(counts)
-    sums = np.stack([np.bincount(voxel_of, weights=points[:, i])[occupied] for i in range(3)], axis=1)
-    return sums / counts[occupied, None]
+    sums = np.stack([np.bincount(voxel_of, weights=values[:, i])[occupied] for i in range(3)], axis=1)
+    return sums, counts[occupied]
 
 
 def voxel_downsample(points: np.ndarray, voxel: float, normals: np.ndarray | None = None):
@@ -305,15 +312,12 @@ def voxel_downsample(points: np.ndarray, voxel: float, normals: np.ndarray | Non
     """
     if len(points) == 0:
         return points.reshape(0, 3), None if normals is None else normals.reshape(0, 3)
-    cells = np.floor(points / voxel).astype(np.int64)
-    cells -= cells.min(axis=0)
-    span = cells.max(axis=0) + 1
-    keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]  # one int per voxel
-    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    means = np.stack([np.bincount(inverse, weights=points[:, i]) for i in range(3)], axis=1) / counts[:, None]
+    voxel_of = _voxel_index(points, voxel)
+    sums, counts = _voxel_sums(points, voxel_of)
+    means = sums / counts[:, None]
     if normals is None:
         return means, None
-    nsum = np.stack([np.bincount(inverse, weights=normals[:, i]) for i in range(3)], axis=1)
+    nsum, _ = _voxel_sums(normals, voxel_of)
     norm = np.linalg.norm(nsum, axis=1, keepdims=True)
     return means, nsum / np.where(norm > 0, norm, 1.0)
 

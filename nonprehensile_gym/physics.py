@@ -13,7 +13,6 @@ from nonprehensile_gym.arena import BIN_CENTER, BIN_SIZE
 from nonprehensile_gym.gripper import HOME
 
 OBJECT_JOINT = "object/free/"
-OBJECT_BODY = "object/"
 VISUAL_GEOM = "object/visual"
 GRIPPER_SLIDES = ("gripper/slide_x", "gripper/slide_y", "gripper/slide_z")
 GRIPPER_HINGES = ("gripper/hinge_x", "gripper/hinge_y", "gripper/hinge_z")
@@ -36,25 +35,26 @@ _WARNINGS_THAT_CORRUPT = np.array([
 class PoseAlignPhysics(dm_mujoco.Physics):
     """A compiled scene (see :mod:`nonprehensile_gym.scene`) and its state."""
 
-    def _ids(self):
-        if not hasattr(self, "_cached_ids"):
-            m, d = self.model.ptr, self.data.ptr
-            # raw views: the primitive reads and writes these every 20 ms of simulated time,
-            # and dm_control's named wrappers cost microseconds per access
-            self.raw_model, self.raw_data = m, d
-            self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
-            joint = m.joint(OBJECT_JOINT)
-            self._cached_ids = {
-                "object_qpos": int(joint.qposadr[0]),
-                "object_dof": int(joint.dofadr[0]),
-                "object_body": m.body(OBJECT_BODY).id,
-                "visual_geom": m.geom(VISUAL_GEOM).id,
-                "gripper_qpos": np.array([m.joint(j).qposadr[0] for j in GRIPPER_SLIDES + GRIPPER_HINGES]),
-                "gripper_dof": np.array([m.joint(j).dofadr[0] for j in GRIPPER_SLIDES + GRIPPER_HINGES]),
-                "finger_geoms": np.array([m.geom(g).id for g in FINGER_GEOMS]),
-                "object_geoms": np.flatnonzero(m.geom_bodyid == m.body("object/object").id),
-                "ghost_mocap": int(m.body_mocapid[m.body(GHOST_BODY).id]),
-            }
+    def _reload_from_data(self, data) -> None:
+        super()._reload_from_data(data)
+        m, d = self.model.ptr, self.data.ptr
+        # raw views: the primitive reads and writes these every few ms of simulated time,
+        # and dm_control's named wrappers cost microseconds per access
+        self.raw_model, self.raw_data = m, d
+        self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
+        joint = m.joint(OBJECT_JOINT)
+        self._cached_ids = {
+            "object_qpos": int(joint.qposadr[0]),
+            "object_dof": int(joint.dofadr[0]),
+            "visual_geom": m.geom(VISUAL_GEOM).id,
+            "gripper_qpos": np.array([m.joint(j).qposadr[0] for j in GRIPPER_SLIDES + GRIPPER_HINGES]),
+            "gripper_dof": np.array([m.joint(j).dofadr[0] for j in GRIPPER_SLIDES + GRIPPER_HINGES]),
+            "finger_geoms": np.array([m.geom(g).id for g in FINGER_GEOMS]),
+            "ghost_mocap": int(m.body_mocapid[m.body(GHOST_BODY).id]),
+        }
+
+    def _ids(self) -> dict:
+        """Addresses of the named elements in qpos, qvel, geoms and mocap bodies."""
         return self._cached_ids
 
     # ------------------------------------------------------------------ object
@@ -81,11 +81,6 @@ class PoseAlignPhysics(dm_mujoco.Physics):
         self.data.qvel[j : j + 6] = 0.0
         mujoco.mj_forward(self.model.ptr, self.data.ptr)
 
-    def object_velocity(self) -> tuple[np.ndarray, np.ndarray]:
-        """(linear (3,) m/s in the world frame, angular (3,) rad/s in the object frame)."""
-        j = self._ids()["object_dof"]
-        return self._qvel[j : j + 3].copy(), self._qvel[j + 3 : j + 6].copy()
-
     def object_at_rest(self, linear: float, angular: float) -> bool:
         """Whether the object's linear speed (m/s) and angular speed (rad/s) are below these."""
         j = self._ids()["object_dof"]
@@ -109,7 +104,6 @@ class PoseAlignPhysics(dm_mujoco.Physics):
 
     def set_tcp_target(self, position) -> None:
         """Command the fingertip position (the actuators' setpoints), world frame, m."""
-        self._ids()
         self._ctrl[:3] = position
 
     def park_gripper(self) -> None:
@@ -129,9 +123,6 @@ class PoseAlignPhysics(dm_mujoco.Physics):
                 touched.append(int(g1))
         return touched
 
-    def fingers_touch_object(self) -> bool:
-        return bool(np.isin(self.finger_contacts(), self._ids()["object_geoms"]).any())
-
     # ------------------------------------------------------------------ goal
     def set_ghost_pose(self, position, quaternion) -> None:
         """Place the translucent goal ghost (drawn only; no effect on the dynamics)."""
@@ -146,7 +137,6 @@ class PoseAlignPhysics(dm_mujoco.Physics):
         Checks non-finite state, MuJoCo's warnings that signal a corrupted step, and the
         object leaving the bin (impossible with plane walls unless the solver blew up).
         """
-        self._ids()
         d = self.raw_data
         if not (np.isfinite(self._qpos).all() and np.isfinite(self._qvel).all()):
             return "non-finite state (NaN or inf in qpos/qvel)"

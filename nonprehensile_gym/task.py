@@ -21,7 +21,7 @@ from nonprehensile_gym.arena import BIN_CENTER, BIN_SIZE
 from nonprehensile_gym.constants import SCALE_FACTORS, TIMESTEP
 from nonprehensile_gym.objects import ObjectSet, load_object_set
 from nonprehensile_gym.objects.library import check_split
-from nonprehensile_gym.objects.stable_poses import random_quaternions
+from nonprehensile_gym.objects.stable_poses import random_quaternions, rotation_angle
 from nonprehensile_gym.observation import DepthCameras, DepthNoise, ObservationError, resample
 from nonprehensile_gym.physics import PoseAlignPhysics, pose_matrix
 from nonprehensile_gym.primitive import PokeParams, PokeResult, poke, settle
@@ -224,8 +224,7 @@ class PoseAlignTask:
         physics.set_object_pose(position, quat)
         mujoco.mj_step(model, data, nstep=round(GOAL_REST_TIME / TIMESTEP))
         moved = np.linalg.norm(physics.object_position() - position)
-        dot = abs(float(np.dot(physics.object_quaternion(), quat)))
-        if moved > GOAL_REST_TOLERANCE[0] or 2 * np.arccos(min(dot, 1.0)) > GOAL_REST_TOLERANCE[1]:
+        if moved > GOAL_REST_TOLERANCE[0] or rotation_angle(physics.object_quaternion(), quat) > GOAL_REST_TOLERANCE[1]:
             settle(physics, self.poke_params)
             position, quat = physics.object_position(), physics.object_quaternion()
         mujoco.mj_setState(model, data, saved, spec)

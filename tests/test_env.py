@@ -16,14 +16,11 @@ from gymnasium.utils.env_checker import check_env
 import nonprehensile_gym  # noqa: F401  (registers the ids)
 from nonprehensile_gym import suite
 from nonprehensile_gym.env import PoseAlign6DEnv
+from nonprehensile_gym.objects.stable_poses import rotation_angle
 from nonprehensile_gym.policies import evaluate, planar_push_policy
 from nonprehensile_gym.reward import SUCCESS_DISTANCE
 
 from conftest import require_set
-
-
-def _angle(q0, q1) -> float:
-    return 2.0 * float(np.arccos(min(1.0, abs(float(np.dot(q0, q1))))))
 
 
 def test_check_env_passes():
@@ -119,7 +116,7 @@ def test_goals_are_at_rest(goal):
         task.physics.set_object_pose(task.episode.goal_position, task.episode.goal_quaternion)
         mujoco.mj_step(model, data, nstep=500)
         moved = np.linalg.norm(task.physics.object_position() - task.episode.goal_position)
-        turned = _angle(task.physics.object_quaternion(), task.episode.goal_quaternion)
+        turned = rotation_angle(task.physics.object_quaternion(), task.episode.goal_quaternion)
         assert moved < 2e-3 and turned < np.deg2rad(2.0), (task.episode.name, goal, moved, turned)
 
 

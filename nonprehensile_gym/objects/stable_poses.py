@@ -69,7 +69,7 @@ def _compile(root: mjcf.RootElement) -> tuple[mujoco.MjModel, mujoco.MjData]:
     return model, mujoco.MjData(model)
 
 
-def _angle_between(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+def rotation_angle(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
     """Rotation angle between unit quaternions (..., 4), rad."""
     dot = np.abs(np.sum(q0 * q1, axis=-1))
     return 2.0 * np.arccos(np.clip(dot, -1.0, 1.0))
@@ -128,7 +128,7 @@ def find_stable_poses(
     before = qpos.copy()
     mujoco.mj_step(model, data, nstep=round(settings.check_time / TIMESTEP))
     moved = np.linalg.norm(qpos[:, :3] - before[:, :3], axis=1)
-    turned = _angle_between(qpos[:, 3:], before[:, 3:])
+    turned = rotation_angle(qpos[:, 3:], before[:, 3:])
     settled = (moved < settings.rest_position_tol) & (turned < np.deg2rad(settings.rest_angle_tol_deg))
     quats = qpos[settled, 3:].copy()
     if len(quats) == 0:
@@ -221,5 +221,5 @@ def stays_at_rest(
     mujoco.mj_forward(model, data)
     mujoco.mj_step(model, data, nstep=round(duration / TIMESTEP))
     moved = float(np.linalg.norm(data.qpos[:3] - (0.0, 0.0, height)))
-    turned = float(_angle_between(data.qpos[3:7], np.asarray(quat)))
+    turned = float(rotation_angle(data.qpos[3:7], np.asarray(quat)))
     return bool(np.isfinite(moved) and moved < position_tol and turned < angle_tol)
