@@ -120,7 +120,7 @@ def bench_single(label: str, steps: int, seed: int, timers: Timers, **kwargs) ->
     }
 
 
-def _make(env_id: str, seed_offset: int):
+def _make(env_id: str):
     def thunk():
         return gym.make(env_id)
 
@@ -128,7 +128,7 @@ def _make(env_id: str, seed_offset: int):
 
 
 def bench_vector(env_id: str, workers: int, steps: int, seed: int) -> float:
-    envs = gym.vector.AsyncVectorEnv([_make(env_id, k) for k in range(workers)])
+    envs = gym.vector.AsyncVectorEnv([_make(env_id) for _ in range(workers)])
     rng = np.random.default_rng(seed)
     envs.reset(seed=seed)
     envs.step({"location": np.zeros(workers, np.int64), "motion": np.zeros((workers, 3), np.float32)})  # warm-up

@@ -36,6 +36,7 @@ def main() -> None:
         if env_id != "PoseAlignCubePlanar-v0":
             kwargs = {**kwargs, "object_set": args.object_set}
         start = time.perf_counter()
+        kwargs = {**kwargs, "include_normals": True}  # the pusher reads the contact normals
         result = evaluate(gym.make(env_id, **kwargs), planar_push_policy, args.episodes, args.seed)
         print(f"{label:22s} {result['success_rate']:8.2f} {result['mean_final_distance']:15.3f} "
               f"{result['mean_steps']:6.1f} {time.perf_counter() - start:9.1f}")  # fmt: skip

@@ -12,9 +12,11 @@ Modules, in the direction data flows:
     primitive      the poke primitive
     observation    ray-cast depth cameras and point-cloud processing
     reward         goal flow, success metric, reward
-    task           episodes: randomisation, goals, observation, reward
-    env            the Gymnasium environment; suite: the dm_env environment
-    policies       a scripted planar pusher
+    geometry       rotation and pose maths
+    config         TaskConfig: the task's options, one source of truth
+    task           episodes: randomisation, goals, observation, reward, termination
+    env            the Gymnasium adapter; suite: the dm_env adapter
+    policies       a scripted planar pusher, the privileged search planner
 """
 
 import warnings
@@ -25,8 +27,28 @@ warnings.filterwarnings("ignore", message=r".*DISPLAY environment variable is mi
 
 from nonprehensile_gym.registration import ENV_IDS, register_envs  # noqa: E402
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 register_envs()
 
-__all__ = ["ENV_IDS", "register_envs", "__version__"]
+_LAZY = {
+    "suite": ("nonprehensile_gym.suite", None),
+    "TaskConfig": ("nonprehensile_gym.config", "TaskConfig"),
+    "PoseAlign6DEnv": ("nonprehensile_gym.env", "PoseAlign6DEnv"),
+}
+
+
+def __getattr__(name: str):
+    # the simulator stack is imported on first use, so that `import nonprehensile_gym`
+    # (which only registers the ids) stays cheap, yet `nonprehensile_gym.suite.load(...)`
+    # works as written
+    if name not in _LAZY:
+        raise AttributeError(f"module 'nonprehensile_gym' has no attribute {name!r}")
+    import importlib
+
+    module_name, attribute = _LAZY[name]
+    module = importlib.import_module(module_name)
+    return module if attribute is None else getattr(module, attribute)
+
+
+__all__ = ["ENV_IDS", "PoseAlign6DEnv", "TaskConfig", "register_envs", "suite", "__version__"]

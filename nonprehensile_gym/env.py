@@ -1,26 +1,20 @@
-"""The Gymnasium environment ``PoseAlign6D-v0`` (and its variants)."""
+"""The Gymnasium environment ``PoseAlign6D-v0`` (and its variants): a thin adapter of
+:class:`nonprehensile_gym.task.PoseAlignTask`."""
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from nonprehensile_gym.constants import FRICTION, OBJECT_DENSITY, SCALE_FACTORS
-from nonprehensile_gym.objects import ObjectSet
-from nonprehensile_gym.observation import CROP_HIGH, CROP_LOW, DepthNoise, ObservationError
-from nonprehensile_gym.primitive import PokeParams
-from nonprehensile_gym.reward import reward as distance_reward
-from nonprehensile_gym.scene import PhysicsParams
+from nonprehensile_gym.config import TaskConfig
+from nonprehensile_gym.constants import TIMESTEP
+from nonprehensile_gym.primitive import FrameHook
 from nonprehensile_gym.task import PoseAlignTask
 
-MAX_RESET_TRIES = 10
-
-FLOW_BOUND = 2.0
-"""|goal_flow| components are bounded by the bin's diagonal; 2 m is safely above, m."""
+RENDER_MODES = ("rgb_array",)
 
 
 class PoseAlign6DEnv(gym.Env):
@@ -44,6 +38,9 @@ class PoseAlign6DEnv(gym.Env):
     | location | int in [0, num_points) | index of the contact point among the object points (rows 0..num_points-1) of the CURRENT observation | - |
     | motion   | (3,) in [-1, 1] | push displacement per push, times 3 cm; three pushes (up to 9 cm per axis) | 3 cm |
 
+    ``motion`` may be any real numeric array-like of shape (3,) (float32, float64, ints, a
+    list): it is cast to float32, then must be finite and in [-1, 1].
+
     The poke: the fingertip is placed at p + 4 cm n (n: outward normal at the contact point p,
     from the ray-cast hit) if that is collision-free and reachable; it approaches via
     p + 2 cm n to p, pushes three times to (current fingertip + 3 cm * motion), 0.5 s each,
@@ -54,14 +51,16 @@ class PoseAlign6DEnv(gym.Env):
     non-finite or out-of-range motion, location out of range) raises ``ValueError``.
 
     ## Observation Space
-    ``Dict(points=Box(2N, 3), mask=Box(2N,), goal_flow=Box(2N, 3))``, float32, world frame,
-    N = ``num_points`` (400): rows 0..N-1 are object points, rows N..2N-1 background points.
+    ``Dict(points=Box(2N, 3), mask=Box(2N,), goal_flow=Box(2N, 3)[, normals=Box(2N, 3)])``,
+    float32, world frame, N = ``num_points`` (400): rows 0..N-1 are object points, rows
+    N..2N-1 background points.
 
     | key       | shape   | meaning                                                         | unit |
     |-----------|---------|-----------------------------------------------------------------|------|
     | points    | (2N, 3) | xyz of the point, cropped to the inside of the bin              | m    |
     | mask      | (2N,)   | 1 for object points, 0 for background (ground-truth segmentation) | -  |
     | goal_flow | (2N, 3) | T_goal T_obj^-1 p - p for object points, 0 for background       | m    |
+    | normals   | (2N, 3) | only with ``include_normals=True``: outward unit surface normal of each object point (the n of the poke), 0 for background | - |
 
     Points come from three virtual depth cameras (front (1.0, 0, 0.715) m, fovy 45 deg;
     left/right (0.2, +-0.4, 0.365) m, fovy 60 deg; all looking at the bin centre
@@ -78,170 +77,141 @@ class PoseAlign6DEnv(gym.Env):
 
     ## Starting State
     An object (uniformly from the split, or from ``objects``) at a scale factor uniformly
-    from {0.8, 0.9, 1.0, 1.1, 1.2}, with random orientation and x, y, dropped onto the
-    floor and settled. The goal is checked to be at rest (simulated 0.2 s; replaced by where
-    it settles if it moves). A goal is re-drawn while the episode would start solved.
+    from ``scales``, with random orientation and x, y, dropped onto the floor and settled.
+    The goal is checked to be at rest (simulated 0.2 s; replaced by where it settles if it
+    moves). A goal is re-drawn while the episode would start solved.
+
+    ``reset(seed=..., options=...)`` takes any subset of these options, so that an
+    evaluation can go object by object and a test can set up an exact scene (each replaces
+    one random draw; the draws are still made, so the rest of the episode is the one the
+    seed gives without the option). Unknown keys and bad values raise ``ValueError``.
+
+    | option       | value | effect |
+    |--------------|-------|--------|
+    | object       | a name of this environment's objects | the object of the episode |
+    | scale        | float in [0.5, 1.5] | the object's scale factor (1.0: longest side 10 cm) |
+    | goal         | "6d", "planar" or a (7,) pose (x, y, z m; quaternion w, x, y, z) | the goal mode of this episode, or the exact goal pose (used as given) |
+    | initial_pose | a (7,) pose inside the bin | placed there and settled like a drop |
 
     ## Episode End
-    - Termination: success, d < 0.03 m.
+    - Termination: success, d < ``success_distance`` (0.03 m).
     - Truncation: 10 steps (``max_episode_steps`` of the registered ids), or a diverged
       simulation (non-finite state, a MuJoCo warning that corrupts the step, the object
-      out of the bin), reported in ``info["physics_error"]``.
+      out of the bin), reported in ``info["physics_error"]``. The observation of such a
+      transition is a placeholder of the right shapes (every point at the crop's centre):
+      **a transition with ``"physics_error"`` in its info must not enter a replay buffer**.
+      The next call must be ``reset()``.
+
+    ## Writing an agent (vector environments)
+    With ``gymnasium.vector`` (Sync or Async) the rule at an episode boundary depends on
+    the autoreset mode; both are tested:
+    - ``NEXT_STEP`` (Gymnasium 1.x's default): the step that ends an episode returns its
+      true last observation; the NEXT step of that sub-environment ignores the action and
+      returns the reset observation with reward 0, terminated = truncated = False. Skip that
+      transition: keep a ``done`` flag per sub-environment from the previous step and do
+      not store a transition whose previous step was done (with 10-step episodes, every
+      11th transition is such a reset step).
+    - ``SAME_STEP``: the ending step returns the reset observation; the true last
+      observation is ``infos["final_obs"][i]`` and the ending step's info is
+      ``infos["final_info"]`` (``physics_error`` appears there). Store (obs, action,
+      reward, final_obs) for that sub-environment.
+    In both modes: bootstrap on truncation by the time limit, not on termination; never
+    store a transition whose info holds ``physics_error``.
 
     ## Information
     ``is_success``, ``distance`` (m), ``observed_flow_distance`` (m), ``poke_valid``,
     ``poke_invalid_reason``, ``object``, ``category``, ``split``, ``scale``,
     ``object_pose`` and ``goal_pose`` ((7,): position m, quaternion w x y z),
-    ``physics_steps`` and ``settle_steps`` (of this step; at reset, the drop's), and
-    ``physics_error`` when the simulation diverged.
+    ``physics_steps`` and ``settle_steps`` (of this step; at reset, the drop's),
+    ``physics_error`` when the simulation diverged, and ``poke_frames`` (a list of
+    (H, W, 3) uint8 frames of the poke, the gripper visible) when ``render_poke_fps`` is set.
 
     ## Arguments
 
     | argument              | default          | description |
     |-----------------------|------------------|-------------|
-    | object_set            | "procedural44"   | set name ("procedural44", "housekeep44" once imported) or a folder path |
+    | object_set            | "procedural44"   | set name ("procedural44", "cube", "housekeep44" once imported) or a folder path |
     | split                 | "train"          | "train", "unseen_instance", "unseen_category" or "all" |
     | objects               | None             | restrict to these object names (of the split) |
     | goal                  | "6d"             | "6d" (stable pose goals) or "planar" (same orientation, new position) |
     | num_points            | 400              | object points and background points in each observation |
-    | camera_resolution     | 128              | pixels (height, width) of each depth camera, or one int |
-    | depth_noise           | None             | DepthNoise or dict(depth_std m, depth_std_per_m, dropout) |
+    | camera_resolution     | (128, 128)       | pixels (height, width) of each depth camera, or one int |
+    | depth_noise           | None             | None (exact), a DepthNoise or a dict(depth_std m, depth_std_per_m, dropout) |
+    | include_normals       | False            | add the ``normals`` key (2N, 3) to the observation |
+    | success_distance      | 0.03             | success threshold on the mean corresponding-point distance, m |
     | density               | 50.0             | object density, kg/m^3 |
     | friction              | (0.5, 0.005, 0.0001) | object and bin friction (sliding, torsional, rolling) |
     | friction_scale_range  | (1.0, 1.0)       | per-episode factor on sliding friction, uniform (domain randomisation) |
-    | scales                | (0.8, ..., 1.2)  | per-episode object scale factors |
+    | scales                | (0.8, 0.9, 1.0, 1.1, 1.2) | per-episode object scale factors |
     | poke_params           | PokeParams()     | the primitive's distances, durations and settle thresholds |
+    | config                | None             | a TaskConfig holding all of the above; the keywords above override its fields |
     | render_mode           | None             | None or "rgb_array" (MuJoCo renderer; needs EGL or OSMesa) |
     | render_size           | (480, 640)       | rendered frame (height, width), px |
+    | render_poke_fps       | None             | with render_mode "rgb_array": frames per simulated second recorded during each poke into ``info["poke_frames"]`` |
+
+    The task's options are the fields of :class:`nonprehensile_gym.config.TaskConfig`
+    (one source of truth, shared with the dm_env suite); the last four rows are the
+    adapter's own.
 
     ## Version History
-    - v0: initial release (object library format 1, multi-part CoACD collision, ray-cast
-      observations, early settling).
+    - v0 (package 0.2.0): ``reset(options=...)`` (object, scale, goal, initial pose);
+      ``include_normals``; ``success_distance``; ``render_poke_fps``; ``motion`` accepts
+      any real numeric (3,) array; the spec states the boundary and physics-error rules.
+      Restoring the state after a goal's rest check now restores the solver's warm start
+      too, so episodes differ from 0.1.0 in the last bits (still bit-reproducible).
+    - v0 (package 0.1.0): initial release (object library format 1, multi-part CoACD
+      collision, ray-cast observations, early settling).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 2}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 2}
 
-    def __init__(
-        self,
-        object_set: str | Path | ObjectSet = "procedural44",
-        split: str = "train",
-        objects: list[str] | tuple[str, ...] | None = None,
-        goal: str = "6d",
-        num_points: int = 400,
-        camera_resolution: tuple[int, int] | int = 128,
-        depth_noise: DepthNoise | dict | None = None,
-        density: float = OBJECT_DENSITY,
-        friction: tuple[float, float, float] = FRICTION,
-        friction_scale_range: tuple[float, float] = (1.0, 1.0),
-        scales: tuple[float, ...] = SCALE_FACTORS,
-        poke_params: PokeParams | None = None,
-        render_mode: str | None = None,
-        render_size: tuple[int, int] = (480, 640),
-    ):
-        if render_mode not in (None, *self.metadata["render_modes"]):
-            raise ValueError(f"render_mode: unknown {render_mode!r}; valid: {[None, *self.metadata['render_modes']]}")
-        self.task = PoseAlignTask(
-            object_set=object_set, split=split, objects=objects, goal=goal, num_points=num_points,
-            camera_resolution=camera_resolution, depth_noise=depth_noise,
-            physics_params=PhysicsParams(density=float(density), friction=tuple(float(f) for f in friction)),
-            friction_scale_range=friction_scale_range, scales=scales, poke_params=poke_params or PokeParams(),
-        )  # fmt: skip
-        n = self.task.num_points
+    def __init__(self, render_mode: str | None = None, render_size: tuple[int, int] = (480, 640),
+                 render_poke_fps: float | None = None, config: TaskConfig | None = None,
+                 **options: Any):  # fmt: skip
+        if render_mode not in (None, *RENDER_MODES):
+            raise ValueError(f"render_mode: unknown {render_mode!r}; valid: {[None, *RENDER_MODES]}")
+        if render_poke_fps is not None:
+            if render_mode != "rgb_array":
+                raise ValueError("render_poke_fps: needs render_mode='rgb_array'")
+            if not (isinstance(render_poke_fps, (int, float)) and 0 < render_poke_fps <= 1.0 / TIMESTEP):
+                raise ValueError(f"render_poke_fps: must be in (0, {1.0 / TIMESTEP:g}] frames per simulated "
+                                 f"second, got {render_poke_fps!r}")  # fmt: skip
+        self.config = TaskConfig.from_kwargs(config, **options)
+        self.task = PoseAlignTask(self.config)
+        n = self.config.num_points
         self.num_points = n
         self.render_mode = render_mode
         self.render_size = tuple(render_size)
+        self.render_poke_fps = render_poke_fps
         self.action_space = spaces.Dict(
             {"location": spaces.Discrete(n), "motion": spaces.Box(-1.0, 1.0, (3,), np.float32)}
         )
         self.observation_space = spaces.Dict(
-            {
-                "points": spaces.Box(np.tile(CROP_LOW, (2 * n, 1)).astype(np.float32),
-                                     np.tile(CROP_HIGH, (2 * n, 1)).astype(np.float32), dtype=np.float32),
-                "mask": spaces.Box(0.0, 1.0, (2 * n,), np.float32),
-                "goal_flow": spaces.Box(-FLOW_BOUND, FLOW_BOUND, (2 * n, 3), np.float32),
-            }
-        )  # fmt: skip
+            {key: spaces.Box(low, high, dtype=np.float32) for key, (low, high) in self.task.observation_bounds().items()}
+        )
         self._renderer = None
         self._needs_reset = True
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        for _ in range(MAX_RESET_TRIES):
-            error = self.task.initialize_episode(self.np_random)
-            obs, info = self._observe(error)
-            if "physics_error" not in info:
-                break
-            # a broken drop is vanishingly rare: draw the next episode from the same generator
-        else:
-            raise RuntimeError(f"reset: {MAX_RESET_TRIES} drops in a row diverged; last: {info['physics_error']}")
-        info.update(poke_valid=True, poke_invalid_reason="", physics_steps=self.task.episode.reset_steps,
-                    settle_steps=self.task.episode.reset_steps)  # fmt: skip
+        obs, info = self.task.reset(self.np_random, options)
         self._needs_reset = False
         return obs, info
 
     def step(self, action):
         if self._needs_reset:
             raise RuntimeError("step() called before reset() or after the episode ended; call reset()")
-        location, motion = self._validate(action)
-        result = self.task.poke(location, motion)
-        obs, info = self._observe(result.error)
-        info.update(poke_valid=result.valid, poke_invalid_reason=result.reason, physics_steps=result.steps,
-                    settle_steps=result.settle_steps)  # fmt: skip
-        reward = distance_reward(info["distance"])
-        terminated = bool(info["is_success"]) and "physics_error" not in info
-        truncated = "physics_error" in info
-        self._needs_reset = terminated or truncated
-        return obs, reward, terminated, truncated, info
-
-    def _observe(self, error: str | None):
-        """Observation and info; a diverged simulation or an invisible object yields the
-        last good observation's shape filled with zeros and ``info["physics_error"]``."""
-        info: dict[str, Any] = {}
-        obs = None
-        if error is None:
-            try:
-                obs = self.task.get_observation(self.np_random)
-            except ObservationError as e:
-                error = str(e)
-        if error is not None:
-            n = self.num_points
-            obs = {
-                "points": np.tile(((CROP_LOW + CROP_HIGH) / 2).astype(np.float32), (2 * n, 1)),
-                "mask": np.concatenate([np.ones(n), np.zeros(n)]).astype(np.float32),
-                "goal_flow": np.zeros((2 * n, 3), np.float32),
-            }
-            info["physics_error"] = error
-        info.update(self.task.info())
-        if error is not None:
-            info["is_success"] = False
-            info["observed_flow_distance"] = float("nan")  # nothing was observed
-            if not np.isfinite(info["distance"]):
-                info["distance"] = FLOW_BOUND
-        return obs, info
-
-    def _validate(self, action) -> tuple[int, np.ndarray]:
-        n = self.num_points
-        if not isinstance(action, dict) or set(action) != {"location", "motion"}:
-            keys = sorted(action) if isinstance(action, dict) else type(action).__name__
-            raise ValueError(f"action: must be a dict with keys ['location', 'motion'], got {keys}")
-        location = action["location"]
-        if isinstance(location, np.ndarray) and location.shape == ():
-            location = location.item()
-        if isinstance(location, (bool, np.bool_)) or not isinstance(location, (int, np.integer)):
-            raise ValueError(f"action['location']: must be an integer in [0, {n}), got {location!r}")
-        if not 0 <= int(location) < n:
-            raise ValueError(f"action['location']: must be in [0, {n}), got {location}")
-        motion = np.asarray(action["motion"])
-        if motion.shape != (3,) or not np.issubdtype(motion.dtype, np.floating):
-            raise ValueError(
-                f"action['motion']: must be a float array of shape (3,), got shape {motion.shape} dtype {motion.dtype}"
-            )
-        if not np.all(np.isfinite(motion)):
-            raise ValueError(f"action['motion']: must be finite, got {motion.tolist()}")
-        if np.any(np.abs(motion) > 1.0 + 1e-6):
-            raise ValueError(f"action['motion']: must be in [-1, 1], got {motion.tolist()}")
-        return int(location), np.clip(motion.astype(np.float64), -1.0, 1.0)
+        frames: list[np.ndarray] = []
+        hook = None
+        if self.render_poke_fps is not None:
+            every = max(1, round(1.0 / (self.render_poke_fps * TIMESTEP)))
+            hook = FrameHook(every, lambda: frames.append(self.render()))
+        t = self.task.step(action, self.np_random, frame_hook=hook)
+        if hook is not None:
+            t.info["poke_frames"] = frames
+        self._needs_reset = t.terminated or t.truncated
+        return t.observation, t.reward, t.terminated, t.truncated, t.info
 
     # ------------------------------------------------------------------ rendering
     def render(self):

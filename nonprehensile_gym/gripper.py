@@ -14,6 +14,16 @@ import numpy as np
 from dm_control import mjcf
 
 from nonprehensile_gym.arena import BIN_CENTER
+from nonprehensile_gym.constants import CONDIM
+
+SLIDE_JOINTS = ("slide_x", "slide_y", "slide_z")
+"""Names of the slide joints (and of their actuators) along world x, y, z; qpos = TCP, m."""
+
+HINGE_JOINTS = ("hinge_x", "hinge_y", "hinge_z")
+"""Names of the hinge joints (and of their actuators) about the body's x, y, z, rad."""
+
+FINGER_GEOMS = ("finger_left", "finger_right")
+"""Names of the colliding finger geoms (the only geoms of the gripper that collide)."""
 
 GRIPPER_GROUP = 4
 """Geom group of the gripper (drawn; never ray-cast by the depth cameras)."""
@@ -43,31 +53,29 @@ def gripper() -> mjcf.RootElement:
     """The gripper model; attach it to the world (its joints are world-aligned slides)."""
     root = mjcf.RootElement(model="gripper")
     body = root.worldbody.add("body", name="hand", gravcomp=1.0)
-    for axis, name in zip(np.eye(3), "xyz"):
-        lo, hi = WORKSPACE_LOW["xyz".index(name)], WORKSPACE_HIGH["xyz".index(name)]
-        body.add("joint", name=f"slide_{name}", type="slide", axis=axis, range=(lo, hi), damping=5.0,
-                 armature=0.1)  # fmt: skip
-    for axis, name in zip(np.eye(3), "xyz"):
-        body.add("joint", name=f"hinge_{name}", type="hinge", axis=axis, range=(-0.5, 0.5), damping=0.5,
+    for i, (axis, name) in enumerate(zip(np.eye(3), SLIDE_JOINTS)):
+        body.add("joint", name=name, type="slide", axis=axis, range=(WORKSPACE_LOW[i], WORKSPACE_HIGH[i]),
+                 damping=5.0, armature=0.1)  # fmt: skip
+    for axis, name in zip(np.eye(3), HINGE_JOINTS):
+        body.add("joint", name=name, type="hinge", axis=axis, range=(-0.5, 0.5), damping=0.5,
                  armature=0.01)  # fmt: skip
     body.add("inertial", pos=(0, 0, 0.08), mass=HAND_MASS, diaginertia=(0.003, 0.001, 0.003))
     hx, hy, hz = FINGER_HALF_SIZE
     finger = dict(type="box", size=(hx, hy / 2, hz), group=GRIPPER_GROUP, rgba=(0.85, 0.85, 0.85, 1.0),
-                  friction=(0.8, 0.005, 0.0001), condim=4, mass=0.0)  # fmt: skip
-    body.add("geom", name="finger_left", pos=(0, hy / 2, hz), **finger)
-    body.add("geom", name="finger_right", pos=(0, -hy / 2, hz), **finger)
+                  friction=(0.8, 0.005, 0.0001), condim=CONDIM, mass=0.0)  # fmt: skip
+    body.add("geom", name=FINGER_GEOMS[0], pos=(0, hy / 2, hz), **finger)
+    body.add("geom", name=FINGER_GEOMS[1], pos=(0, -hy / 2, hz), **finger)
     drawn = dict(contype=0, conaffinity=0, group=GRIPPER_GROUP, mass=0.0)
     body.add("geom", name="hand_visual", type="box", pos=(0, 0, 2 * hz + 0.03), size=(0.03, 0.1, 0.03),
              rgba=(0.95, 0.95, 0.95, 1.0), **drawn)  # fmt: skip
     body.add("geom", name="flange_visual", type="cylinder", pos=(0, 0, 2 * hz + 0.08), size=(0.04, 0.02),
              rgba=(0.2, 0.2, 0.2, 1.0), **drawn)  # fmt: skip
     body.add("site", name="tcp", pos=(0, 0, 0), size=(0.004,), rgba=(1, 0, 0, 1), group=GRIPPER_GROUP)
-    for name in "xyz":
-        i = "xyz".index(name)
-        root.actuator.add("position", name=f"slide_{name}", joint=f"slide_{name}", kp=POSITION_GAIN,
+    for i, name in enumerate(SLIDE_JOINTS):
+        root.actuator.add("position", name=name, joint=name, kp=POSITION_GAIN,
                           dampratio=1.0, ctrlrange=(WORKSPACE_LOW[i], WORKSPACE_HIGH[i]),
                           forcerange=(-MAX_FORCE, MAX_FORCE))  # fmt: skip
-    for name in "xyz":
-        root.actuator.add("position", name=f"hinge_{name}", joint=f"hinge_{name}", kp=ANGLE_GAIN,
+    for name in HINGE_JOINTS:
+        root.actuator.add("position", name=name, joint=name, kp=ANGLE_GAIN,
                           dampratio=1.0, ctrlrange=(-0.5, 0.5), forcerange=(-MAX_TORQUE, MAX_TORQUE))  # fmt: skip
     return root

@@ -10,16 +10,24 @@ import numpy as np
 from dm_control import mujoco as dm_mujoco
 
 from nonprehensile_gym.arena import BIN_CENTER, BIN_SIZE
-from nonprehensile_gym.gripper import HOME
+from nonprehensile_gym.geometry import pose_matrix
+from nonprehensile_gym.gripper import FINGER_GEOMS, HINGE_JOINTS, HOME, SLIDE_JOINTS
+from nonprehensile_gym.objects.mjcf import VISUAL_GEOM
+from nonprehensile_gym.scene import GHOST_BODY, GRIPPER_MODEL, OBJECT_JOINT, OBJECT_MODEL, scoped
 
-OBJECT_JOINT = "object/free/"
-VISUAL_GEOM = "object/visual"
-GRIPPER_SLIDES = ("gripper/slide_x", "gripper/slide_y", "gripper/slide_z")
-GRIPPER_HINGES = ("gripper/hinge_x", "gripper/hinge_y", "gripper/hinge_z")
-FINGER_GEOMS = ("gripper/finger_left", "gripper/finger_right")
-GHOST_BODY = "goal_ghost"
+BIN_ESCAPE_MARGIN = 0.02
+"""The walls and floor are planes, so an object centre this far (m) beyond them means the
+solver broke, not that the object left."""
 
-_BIN_LIMIT = BIN_SIZE / 2 + 0.02  # m: the walls are planes, so beyond this the solver broke
+MAX_OBJECT_HEIGHT = 1.0
+"""An object centre higher than this above the floor (m) was launched by a broken step."""
+
+_FULL_STATE = mujoco.mjtState.mjSTATE_INTEGRATION | mujoco.mjtState.mjSTATE_WARMSTART
+"""What ``save_state`` keeps: the integration state and the solver's warm start (without
+it, a restored simulation starts the constraint solver elsewhere and differs in the last
+bits)."""
+
+_BIN_LIMIT = BIN_SIZE / 2 + BIN_ESCAPE_MARGIN
 
 _WARNINGS_THAT_CORRUPT = np.array([
     mujoco.mjtWarning.mjWARN_INERTIA,
@@ -43,13 +51,14 @@ class PoseAlignPhysics(dm_mujoco.Physics):
         self.raw_model, self.raw_data = m, d
         self._qpos, self._qvel, self._ctrl = d.qpos, d.qvel, d.ctrl
         joint = m.joint(OBJECT_JOINT)
+        gripper_joints = [m.joint(scoped(GRIPPER_MODEL, j)) for j in SLIDE_JOINTS + HINGE_JOINTS]
         self._cached_ids = {
             "object_qpos": int(joint.qposadr[0]),
             "object_dof": int(joint.dofadr[0]),
-            "visual_geom": m.geom(VISUAL_GEOM).id,
-            "gripper_qpos": np.array([m.joint(j).qposadr[0] for j in GRIPPER_SLIDES + GRIPPER_HINGES]),
-            "gripper_dof": np.array([m.joint(j).dofadr[0] for j in GRIPPER_SLIDES + GRIPPER_HINGES]),
-            "finger_geoms": np.array([m.geom(g).id for g in FINGER_GEOMS]),
+            "visual_geom": m.geom(scoped(OBJECT_MODEL, VISUAL_GEOM)).id,
+            "gripper_qpos": np.array([j.qposadr[0] for j in gripper_joints]),
+            "gripper_dof": np.array([j.dofadr[0] for j in gripper_joints]),
+            "finger_geoms": np.array([m.geom(scoped(GRIPPER_MODEL, g)).id for g in FINGER_GEOMS]),
             "ghost_mocap": int(m.body_mocapid[m.body(GHOST_BODY).id]),
         }
 
@@ -123,6 +132,50 @@ class PoseAlignPhysics(dm_mujoco.Physics):
                 touched.append(int(g1))
         return touched
 
+    # ------------------------------------------------------------------ model and state
+    @property
+    def visual_geom(self) -> int:
+        """Geom id of the object's visual mesh (what the depth cameras see)."""
+        return self._cached_ids["visual_geom"]
+
+    def reset_state(self) -> None:
+        """MuJoCo's default state (everything at the model's reference pose, time 0)."""
+        mujoco.mj_resetData(self.raw_model, self.raw_data)
+
+    def set_bin_and_object_friction(self, friction) -> None:
+        """Set (sliding, torsional, rolling) friction of every colliding geom but the
+        fingers: the object's parts and the bin's planes (MuJoCo combines a pair by max,
+        so object-bin contacts take this value; the fingers keep their own)."""
+        m = self.raw_model
+        colliding = m.geom_contype > 0
+        fingers = np.isin(np.arange(m.ngeom), self._cached_ids["finger_geoms"])
+        m.geom_friction[colliding & ~fingers] = friction
+
+    def simulate(self, nstep: int) -> None:
+        """Advance ``nstep`` physics steps with the current controls (no checks: callers
+        check ``divergence()``)."""
+        mujoco.mj_step(self.raw_model, self.raw_data, nstep=int(nstep))
+
+    def save_state(self) -> np.ndarray:
+        """Everything the next steps depend on: time, qpos, qvel, act, controls, applied
+        forces, mocap poses (the goal ghost) and the solver's warm start, as one float64
+        array. ``restore_state`` of it continues bit for bit as if nothing happened since."""
+        m, d = self.raw_model, self.raw_data
+        state = np.empty(mujoco.mj_stateSize(m, _FULL_STATE))
+        mujoco.mj_getState(m, d, state, _FULL_STATE)
+        return state
+
+    def restore_state(self, state: np.ndarray) -> None:
+        """Return to a ``save_state`` of this physics, with MuJoCo's warning counters
+        cleared (the saved state was healthy) and derived quantities recomputed."""
+        m, d = self.raw_model, self.raw_data
+        if np.shape(state) != (mujoco.mj_stateSize(m, _FULL_STATE),):
+            raise ValueError(f"state: expected shape ({mujoco.mj_stateSize(m, _FULL_STATE)},) from save_state(), "
+                             f"got {np.shape(state)}")  # fmt: skip
+        mujoco.mj_setState(m, d, np.asarray(state, dtype=np.float64), _FULL_STATE)
+        d.warning.number[:] = 0
+        mujoco.mj_forward(m, d)
+
     # ------------------------------------------------------------------ goal
     def set_ghost_pose(self, position, quaternion) -> None:
         """Place the translucent goal ghost (drawn only; no effect on the dynamics)."""
@@ -147,16 +200,31 @@ class PoseAlignPhysics(dm_mujoco.Physics):
         i = self._cached_ids["object_qpos"]
         x, y, z = self._qpos[i : i + 3]
         if not (abs(x - BIN_CENTER[0]) <= _BIN_LIMIT[0] and abs(y - BIN_CENTER[1]) <= _BIN_LIMIT[1]
-                and BIN_CENTER[2] - 0.02 < z < BIN_CENTER[2] + 1.0):  # fmt: skip
+                and BIN_CENTER[2] - BIN_ESCAPE_MARGIN < z < BIN_CENTER[2] + MAX_OBJECT_HEIGHT):  # fmt: skip
             return f"object left the bin (position {np.round([x, y, z], 3).tolist()} m)"
         return None
 
+    # ------------------------------------------------------------------ contact depths
+    def contact_penetrations(self) -> tuple[float, float]:
+        """Deepest current penetrations (after the last forward or step), m, >= 0:
+        (finger-object, object-bin), the bin being the floor and wall planes. Read from
+        MuJoCo's signed contact distances (negative = overlap)."""
+        m, d = self.raw_model, self.raw_data
+        if not hasattr(self, "_contact_kinds"):
+            # per geom: 1 finger, 2 object collision part, 3 bin plane, 0 anything else
+            kinds = np.zeros(m.ngeom, dtype=np.int8)
+            body = m.geom_bodyid[self._ids()["visual_geom"]]
+            kinds[(m.geom_bodyid == body) & (m.geom_contype > 0)] = 2
+            kinds[m.geom_type == mujoco.mjtGeom.mjGEOM_PLANE] = 3
+            kinds[self._ids()["finger_geoms"]] = 1
+            self._contact_kinds = kinds
+        n = d.ncon
+        if n == 0:
+            return 0.0, 0.0
+        pair = self._contact_kinds[d.contact.geom1[:n]] * self._contact_kinds[d.contact.geom2[:n]]
+        depth = -d.contact.dist[:n]
+        finger = depth[pair == 2]  # 1 x 2
+        floor = depth[pair == 6]  # 2 x 3
+        return (max(0.0, float(finger.max())) if len(finger) else 0.0,
+                max(0.0, float(floor.max())) if len(floor) else 0.0)  # fmt: skip
 
-def pose_matrix(position, quaternion) -> np.ndarray:
-    """(4, 4) homogeneous transform from a position (3,) and a quaternion (w, x, y, z)."""
-    mat = np.empty(9)
-    mujoco.mju_quat2Mat(mat, np.asarray(quaternion, dtype=np.float64))
-    out = np.eye(4)
-    out[:3, :3] = mat.reshape(3, 3)
-    out[:3, 3] = position
-    return out

@@ -5,8 +5,14 @@ Sequence (fingertip = TCP, n = outward surface normal at the contact point p):
    if the fingers would be in collision there or the point is out of the workspace;
 2. approach: p + 2 cm n, then p (0.25 s each);
 3. push three times, each to (current TCP + 3 cm * motion), 0.5 s each;
-4. retreat 3 cm along n, then lift until the fingers touch nothing (never teleporting
-   while in contact), then park the gripper out of the way;
+4. retreat without lifting the object: stop pushing (the setpoint jumps to where the
+   fingertip is), then back off in 5 mm steps until the fingers touch nothing, trying in
+   turn the contact normal as it has turned with the object, the reverse of the motion,
+   the original normal and straight up. A direction along which the object rises with the
+   finger (by more than ``carry_guard``) is a hook: the finger goes back along it and tries
+   the next. Only once the fingers touch nothing is the gripper parked (teleported) out of
+   the way; if no direction frees them, the gripper holds where it is while the object
+   settles (``PokeResult.stuck``) and is parked after that only if it is then free;
 5. settle: simulate until the object is at rest (linear and angular speed under
    thresholds for 0.1 s) or 2 s have passed. HACMan always settled 2 s.
 
@@ -17,6 +23,7 @@ steps: a diverged state stops the primitive and is reported, never hidden.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -48,9 +55,10 @@ class PokeParams:
     pushes: int = 3
     approach_time: float = 0.25  # s per approach move
     push_time: float = 0.5  # s per push
-    retreat_distance: float = 0.03  # m along n
-    retreat_time: float = 0.25  # s
-    lift_step: float = 0.05  # m per lift while the fingers still touch something
+    retreat_step: float = 0.005  # m per back-off step while the fingers still touch something
+    retreat_step_time: float = 0.025  # s per back-off step (0.2 m/s)
+    retreat_distance: float = 0.04  # m, the longest back-off along one direction
+    carry_guard: float = 0.005  # m the object may rise with the finger before a direction is dropped
     max_settle_time: float = 2.0  # s
     rest_linear_speed: float = 0.005  # m/s
     rest_angular_speed: float = 0.05  # rad/s
@@ -67,6 +75,8 @@ class PokeResult:
         steps: physics steps simulated (motion + settling).
         settle_steps: of those, spent settling.
         error: a divergence message if the simulation broke, else None.
+        stuck: True if no retreat direction freed the fingers, so the gripper was held
+            in place (never teleported while touching) while the object settled.
     """
 
     valid: bool
@@ -74,23 +84,53 @@ class PokeResult:
     steps: int = 0
     settle_steps: int = 0
     error: str | None = None
+    stuck: bool = False
 
 
 class _Diverged(Exception):
     pass
 
 
+@dataclass
+class FrameHook:
+    """Calls ``callback()`` every ``every`` physics steps of a primitive (to record video
+    frames of the motion). It only reads the simulation: the steps are the same calls in
+    smaller chunks, so an episode is bit for bit the same with or without it."""
+
+    every: int
+    callback: Callable[[], None]
+    _since: int = 0
+    phase: str = ""  # set by poke(): "approach", "push", "retreat" or "settle"
+
+    def __post_init__(self):
+        if self.every < 1:
+            raise ValueError(f"every: must be >= 1 physics step, got {self.every!r}")
+
+
 class _Runner:
     """Steps the physics in chunks, counting steps and checking health."""
 
-    def __init__(self, physics: PoseAlignPhysics):
+    def __init__(self, physics: PoseAlignPhysics, frame_hook: FrameHook | None = None):
         self.physics = physics
         self.model, self.data = physics.model.ptr, physics.data.ptr
         self.steps = 0
         self._checked = 0
+        self.frame_hook = frame_hook
 
     def step(self, n: int) -> None:
-        mujoco.mj_step(self.model, self.data, nstep=n)
+        hook = self.frame_hook
+        if hook is None:
+            mujoco.mj_step(self.model, self.data, nstep=n)
+        else:
+            left = n
+            while left > 0:
+                k = min(left, hook.every - hook._since)
+                mujoco.mj_step(self.model, self.data, nstep=k)
+                left -= k
+                hook._since += k
+                if hook._since == hook.every:
+                    hook._since = 0
+                    hook.callback()
         self.steps += n
         if self.steps - self._checked >= HEALTH_EVERY:
             self.check()
@@ -111,13 +151,14 @@ class _Runner:
             self.step(SETPOINT_EVERY)
 
 
-def settle(physics: PoseAlignPhysics, params: PokeParams = PokeParams()) -> tuple[int, str | None]:
+def settle(physics: PoseAlignPhysics, params: PokeParams = PokeParams(),
+           frame_hook: FrameHook | None = None) -> tuple[int, str | None]:  # fmt: skip
     """Simulate until the object rests (see PokeParams) or ``max_settle_time`` passes.
 
     Returns:
         (steps, error): physics steps used, and a divergence message or None.
     """
-    runner = _Runner(physics)
+    runner = _Runner(physics, frame_hook)
     try:
         _settle(runner, params)
     except _Diverged as e:
@@ -153,37 +194,110 @@ def precontact_reason(physics: PoseAlignPhysics, point: np.ndarray, normal: np.n
 
 
 def poke(physics: PoseAlignPhysics, point: np.ndarray, normal: np.ndarray, motion: np.ndarray,
-         params: PokeParams = PokeParams()) -> PokeResult:  # fmt: skip
+         params: PokeParams = PokeParams(), frame_hook: FrameHook | None = None) -> PokeResult:  # fmt: skip
     """Execute one poke (see the module docstring) and let the object settle.
 
     Args:
         point: (3,) contact point on the object's surface, world frame, m.
         normal: (3,) outward unit surface normal at ``point``.
         motion: (3,) motion parameters in [-1, 1].
+        frame_hook: optional, called every ``frame_hook.every`` physics steps of the
+            motion and the settling (video recording); changes nothing in the simulation.
     """
     normal = np.asarray(normal, dtype=np.float64)
     normal = normal / np.linalg.norm(normal)
     reason = precontact_reason(physics, point, normal, params)
     if reason:
         return PokeResult(valid=False, reason=reason)
-    runner = _Runner(physics)
-    settle_steps = 0
+    runner = _Runner(physics, frame_hook)
+    motion = np.asarray(motion, dtype=np.float64)
+    settle_steps, stuck = 0, False
+
+    def phase(name: str) -> None:
+        if frame_hook is not None:
+            frame_hook.phase = name
+
     try:
+        phase("approach")
         physics.teleport_gripper(point + params.precontact_offset * normal)
         runner.move(point + params.approach_offset * normal, params.approach_time)
         runner.move(point, params.approach_time)
+        contact_quat = physics.object_quaternion()
+        phase("push")
         for _ in range(params.pushes):
-            runner.move(physics.tcp_position() + params.push_distance * np.asarray(motion), params.push_time)
-        runner.move(physics.tcp_position() + params.retreat_distance * normal, params.retreat_time)
-        lift = physics.tcp_position()
-        while physics.finger_contacts() and lift[2] < WORKSPACE_HIGH[2]:
-            lift = lift + (0.0, 0.0, params.lift_step)
-            runner.move(lift, params.retreat_time)
+            runner.move(physics.tcp_position() + params.push_distance * motion, params.push_time)
+        phase("retreat")
+        freed = _retreat(runner, params, _retreat_directions(physics, normal, motion, contact_quat))
         runner.check()
-        physics.park_gripper()
+        if freed:
+            physics.park_gripper()
+        phase("settle")
         before = runner.steps
         _settle(runner, params)
         settle_steps = runner.steps - before
+        if not freed:
+            # the object has settled against the held fingers; park only if that freed them
+            stuck = bool(physics.finger_contacts())
+            if not stuck:
+                physics.park_gripper()
     except _Diverged as e:
         return PokeResult(valid=True, steps=runner.steps, settle_steps=settle_steps, error=str(e))
-    return PokeResult(valid=True, steps=runner.steps, settle_steps=settle_steps)
+    return PokeResult(valid=True, steps=runner.steps, settle_steps=settle_steps, stuck=stuck)
+
+
+def _retreat_directions(physics: PoseAlignPhysics, normal: np.ndarray, motion: np.ndarray,
+                        contact_quat: np.ndarray) -> list[np.ndarray]:  # fmt: skip
+    """Unit back-off directions, most likely to free the finger first: the contact normal
+    turned with the object since contact (the way the finger came in, relative to the
+    object), the reverse of the motion, the original normal, straight up; then sideways
+    (the horizontal parts of the first two, and the four horizontal axes) for a finger
+    caught under an overhang such as a handle."""
+    turn = np.empty(4)
+    mujoco.mju_mulQuat(turn, physics.object_quaternion(), contact_quat * (1.0, -1.0, -1.0, -1.0))
+    turned = np.empty(3)
+    mujoco.mju_rotVecQuat(turned, normal, turn)
+    flat = np.array([1.0, 1.0, 0.0])
+    candidates = [turned, -motion, normal, np.array([0.0, 0.0, 1.0]), turned * flat, -motion * flat,
+                  *np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]])]  # fmt: skip
+    directions: list[np.ndarray] = []
+    for c in candidates:
+        length = np.linalg.norm(c)
+        if length < 1e-6:
+            continue
+        c = c / length
+        if all(np.dot(c, d) < 0.99 for d in directions):  # skip near-duplicates
+            directions.append(c)
+    return directions
+
+
+def _retreat(runner: _Runner, params: PokeParams, directions: list[np.ndarray]) -> bool:
+    """Back the fingers off the object without lifting it; True once they touch nothing.
+
+    Pushing stops first (the setpoint is set to the fingertip, so the force-bounded press
+    ends within a few ms). Along each direction the fingertip steps ``retreat_step`` at a
+    time until the fingers are free; if the object's centre of mass rises more than
+    ``carry_guard`` above where it was when the retreat began, the object is riding on
+    the finger (a hook), so the finger returns along the same steps and the next
+    direction is tried.
+    """
+    physics = runner.physics
+    physics.set_tcp_target(physics.tcp_position())
+    runner.step(SETPOINT_EVERY)
+    if not physics.finger_contacts():
+        return True
+    base_height = physics.object_position()[2]
+    steps = max(1, int(np.ceil(params.retreat_distance / params.retreat_step)))
+    for direction in directions:
+        start = physics.tcp_position().copy()
+        taken = 0
+        for taken in range(1, steps + 1):
+            runner.move(start + taken * params.retreat_step * direction, params.retreat_step_time)
+            if not physics.finger_contacts():
+                return True
+            if physics.object_position()[2] - base_height > params.carry_guard:
+                break
+        for back in range(taken - 1, -1, -1):  # undo this direction along the same steps
+            runner.move(start + back * params.retreat_step * direction, params.retreat_step_time)
+            if not physics.finger_contacts():
+                return True
+    return not physics.finger_contacts()

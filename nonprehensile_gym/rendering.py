@@ -59,19 +59,30 @@ def save_video(frames: list[np.ndarray], path: str | Path, fps: float = 2.0) -> 
 
     Raises:
         ValueError: no frames, or an unknown suffix (allowed: .gif, .mp4).
+        ImportError: Pillow (GIF) or imageio (MP4) missing: the `video` extra.
     """
     path = Path(path)
     if not frames:
         raise ValueError("frames: empty")
     if path.suffix.lower() == ".gif":
-        from PIL import Image
+        Image = _optional("PIL.Image", "Pillow")
 
         images = [Image.fromarray(np.asarray(f)) for f in frames]
         images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
     elif path.suffix.lower() == ".mp4":
-        import imageio.v2 as imageio
+        imageio = _optional("imageio.v2", "imageio")
 
         imageio.mimsave(path, [np.asarray(f) for f in frames], fps=fps)
     else:
         raise ValueError(f"path: unknown suffix {path.suffix!r}; allowed: ['.gif', '.mp4']")
     return path
+
+
+def _optional(module: str, package: str):
+    """Import a module of the ``video`` extra, or say how to install it."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError as e:
+        raise ImportError(f"saving videos needs {package}: pip install \"nonprehensile-gym[video]\"") from e

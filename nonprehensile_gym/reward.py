@@ -10,13 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from nonprehensile_gym.geometry import transform
+
 SUCCESS_DISTANCE = 0.03
 """An episode succeeds when the mean corresponding-point distance is below this, m."""
-
-
-def transform(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply a (4, 4) homogeneous transform to (N, 3) points."""
-    return points @ matrix[:3, :3].T + matrix[:3, 3]
 
 
 def goal_flow(points: np.ndarray, object_pose: np.ndarray, goal_pose: np.ndarray) -> np.ndarray:
@@ -51,5 +48,6 @@ def reward(distance: float) -> float:
     return -float(distance)
 
 
-def is_success(distance: float) -> bool:
-    return bool(distance < SUCCESS_DISTANCE)
+def is_success(distance: float, success_distance: float = SUCCESS_DISTANCE) -> bool:
+    """Whether the mean corresponding-point distance (m) is below ``success_distance`` (m)."""
+    return bool(distance < success_distance)

@@ -18,7 +18,19 @@ from nonprehensile_gym.arena import ARENA_GROUP, bin_arena
 from nonprehensile_gym.constants import FRICTION, OBJECT_DENSITY
 from nonprehensile_gym.gripper import GRIPPER_GROUP, HOME, gripper
 from nonprehensile_gym.objects import ObjectAsset, ObjectSet, load_object_set
-from nonprehensile_gym.objects.mjcf import VISUAL_GROUP, object_fragment
+from nonprehensile_gym.objects.mjcf import VISUAL_GEOM, VISUAL_GROUP, object_fragment
+
+OBJECT_MODEL = "object"
+"""Namescope of the object fragment in the scene: its elements are ``object/<name>``."""
+
+OBJECT_FREE_JOINT = "free"
+"""Name of the object's free joint, added to its attachment frame."""
+
+GRIPPER_MODEL = "gripper"
+"""Namescope of the gripper in the scene: its elements are ``gripper/<name>``."""
+
+GHOST_BODY = "goal_ghost"
+"""Name of the mocap body (and geom) drawing the goal pose."""
 
 GHOST_GROUP = 5
 """Geom group of the goal ghost: drawn in renders, never ray-cast, never colliding."""
@@ -41,25 +53,38 @@ class PhysicsParams:
             raise ValueError(f"friction: must be 3 non-negative numbers (sliding, torsional, rolling), got {self.friction!r}")
 
 
+def scoped(scope: str, name: str) -> str:
+    """The full name of element ``name`` of an attached model ``scope`` in the scene."""
+    return f"{scope}/{name}"
+
+
+OBJECT_JOINT = scoped(OBJECT_MODEL, OBJECT_FREE_JOINT) + "/"
+"""Full name of the object's free joint (dm_control names a joint of an attachment frame
+with a trailing "/")."""
+
+
 def scene_model(asset: ObjectAsset, scale: float, params: PhysicsParams = PhysicsParams()) -> mjcf.RootElement:
     """The MJCF model of one episode's scene.
 
-    Named elements (after attachment): the object's free joint ``object/``, its body
-    ``object/object``, visual geom ``object/visual`` and parts ``object/part_###``; the
-    gripper's joints ``gripper/slide_{x,y,z}``, ``gripper/hinge_{x,y,z}`` and actuators of
-    the same names; the mocap body ``goal_ghost``.
+    Named elements (after attachment; the constants of this module, of ``gripper`` and of
+    ``objects.mjcf``, joined by :func:`scoped`): the object's free joint ``object/free/``,
+    its body ``object/object``, visual geom ``object/visual`` and parts ``object/part_###``;
+    the gripper's joints ``gripper/slide_{x,y,z}``, ``gripper/hinge_{x,y,z}`` and actuators
+    of the same names, its fingers ``gripper/finger_{left,right}``; the mocap body
+    ``goal_ghost``.
     """
     root = bin_arena(friction=params.friction)
     hand = gripper()
+    hand.model = GRIPPER_MODEL
     hand_frame = root.attach(hand)
     hand_frame.pos = (0.0, 0.0, 0.0)  # slide joint positions are world coordinates
     obj = object_fragment(asset, scale=scale, density=params.density, friction=params.friction,
-                          model_name="object")  # fmt: skip
+                          model_name=OBJECT_MODEL)  # fmt: skip
     frame = root.attach(obj)
-    frame.add("freejoint", name="free")
+    frame.add("freejoint", name=OBJECT_FREE_JOINT)
     frame.pos = HOME  # replaced at every reset
-    ghost = root.worldbody.add("body", name="goal_ghost", mocap=True, pos=HOME)
-    ghost.add("geom", name="goal_ghost", type="mesh", mesh=obj.find("mesh", "visual"), contype=0,
+    ghost = root.worldbody.add("body", name=GHOST_BODY, mocap=True, pos=HOME)
+    ghost.add("geom", name=GHOST_BODY, type="mesh", mesh=obj.find("mesh", VISUAL_GEOM), contype=0,
               conaffinity=0, group=GHOST_GROUP, rgba=(0.2, 0.8, 0.3, 0.35), mass=0.0)  # fmt: skip
     return root
 

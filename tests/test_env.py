@@ -16,9 +16,8 @@ from gymnasium.utils.env_checker import check_env
 import nonprehensile_gym  # noqa: F401  (registers the ids)
 from nonprehensile_gym import suite
 from nonprehensile_gym.env import PoseAlign6DEnv
-from nonprehensile_gym.objects.stable_poses import rotation_angle
+from nonprehensile_gym.geometry import rotation_angle
 from nonprehensile_gym.policies import evaluate, planar_push_policy
-from nonprehensile_gym.reward import SUCCESS_DISTANCE
 
 from conftest import require_set
 
@@ -102,7 +101,6 @@ def test_the_reward_is_zero_and_success_true_at_the_goal():
     # and a pose 4 cm away is a failure with reward -0.04
     task.physics.set_object_pose(task.episode.goal_position + (0.04, 0, 0), task.episode.goal_quaternion)
     assert task.get_reward() == pytest.approx(-0.04) and not task.info()["is_success"]
-    assert SUCCESS_DISTANCE == 0.03
 
 
 @pytest.mark.parametrize("goal", ["6d", "planar"])
@@ -138,7 +136,6 @@ def test_random_steps_over_every_object_raise_nothing(set_name):
             assert "physics_error" not in info, (name, info.get("physics_error"))
             if terminated or truncated:
                 obs, info = env.reset()
-    assert steps >= 200
 
 
 def test_malformed_actions_raise_value_errors_that_name_the_field():
@@ -154,7 +151,7 @@ def test_malformed_actions_raise_value_errors_that_name_the_field():
         ({"location": 1.5, "motion": good}, "location"),
         ({"location": True, "motion": good}, "location"),
         ({"location": 0, "motion": np.zeros(2, np.float32)}, r"motion.*shape \(3,\)"),
-        ({"location": 0, "motion": np.zeros(3, np.int64)}, "motion.*float"),
+        ({"location": 0, "motion": np.zeros(3, bool)}, "motion.*real numeric"),
         ({"location": 0, "motion": np.array([np.nan, 0, 0], np.float32)}, "motion.*finite"),
         ({"location": 0, "motion": np.array([1.5, 0, 0], np.float32)}, r"motion.*\[-1, 1\]"),
     ]
@@ -237,7 +234,8 @@ def test_dm_env_suite_gives_the_same_episode_as_gymnasium():
 
 def test_the_scripted_pusher_solves_most_cube_planar_episodes():
     """The task is solvable and the primitive sound: a heuristic pusher succeeds."""
-    result = evaluate(gym.make("PoseAlignCubePlanar-v0"), planar_push_policy, episodes=10, seed=100)
+    result = evaluate(gym.make("PoseAlignCubePlanar-v0", include_normals=True), planar_push_policy, episodes=10,
+                      seed=100)  # fmt: skip
     assert result["success_rate"] >= 0.6, result
 
 

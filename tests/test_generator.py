@@ -122,7 +122,9 @@ def test_a_built_wheel_carries_procedural44(tmp_path):
     (wheel,) = tmp_path.glob("nonprehensile_gym-*.whl")
     site = tmp_path / "site"
     with zipfile.ZipFile(wheel) as zf:
-        assert "nonprehensile_gym/_data/meshes/procedural44/index.json" in zf.namelist()
+        names = zf.namelist()
+        assert "nonprehensile_gym/_data/meshes/procedural44/index.json" in names
+        assert any(n.endswith(".dist-info/licenses/LICENSE") or n.endswith(".dist-info/LICENSE") for n in names)
         zf.extractall(site)
     code = (
         "import json, nonprehensile_gym\n"

@@ -209,9 +209,6 @@ class ObjectSet:
             self._assets[name] = asset
         return self._assets[name]
 
-    def get(self, name: str) -> ObjectAsset:
-        return self[name]
-
 
 def check_split(split: str) -> None:
     """Raise a ValueError naming the valid splits unless ``split`` is one of them."""

@@ -14,6 +14,12 @@ from dm_control import mjcf
 from nonprehensile_gym.constants import CONDIM, FRICTION, OBJECT_DENSITY
 from nonprehensile_gym.objects.library import ObjectAsset
 
+OBJECT_BODY = "object"
+"""Name of the object's body in its fragment."""
+
+VISUAL_GEOM = "visual"
+"""Name of the visual mesh geom (and of its mesh asset): what the cameras see."""
+
 VISUAL_GROUP = 1
 """Geom group of the visual mesh (rendered and ray-cast)."""
 
@@ -52,7 +58,7 @@ def object_fragment(
     if not np.isfinite(density) or density <= 0:
         raise ValueError(f"density: must be a positive finite number, got {density!r}")
     root = mjcf.RootElement(model=model_name or asset.name)
-    body = root.worldbody.add("body", name="object")
+    body = root.worldbody.add("body", name=OBJECT_BODY)
     props = asset.mass_properties
     inertia = np.asarray(props.inertia_per_density) * density * scale**5
     body.add(
@@ -69,9 +75,9 @@ def object_fragment(
             rgba=(0.8, 0.4, 0.2, 1.0),
         )  # fmt: skip
     if visual:
-        mesh = root.asset.add("mesh", name="visual", file=str(asset.visual_path), scale=[scale] * 3)
+        mesh = root.asset.add("mesh", name=VISUAL_GEOM, file=str(asset.visual_path), scale=[scale] * 3)
         body.add(
-            "geom", name="visual", type="mesh", mesh=mesh, group=VISUAL_GROUP,
+            "geom", name=VISUAL_GEOM, type="mesh", mesh=mesh, group=VISUAL_GROUP,
             contype=0, conaffinity=0, rgba=(0.85, 0.65, 0.45, 1.0),
         )  # fmt: skip
     return root

@@ -285,7 +285,7 @@ def pitcher(rng: np.random.Generator) -> mf.Manifold:
          (-lip + 0.6, 0.0, h + 0.3), (-r1 + 1.5, -1.8 + wall, h + 1.0), (-r1 + 1.5, 1.8 - wall, h + 1.0),
          (-lip + 0.6, 0.0, h + 1.0)]
     )  # fmt: skip
-    return (outer + handle.rotate([0.0, 0.0, 0.0]) + spout) - cavity - channel
+    return (outer + handle + spout) - cavity - channel
 
 
 def plant_container(rng: np.random.Generator) -> mf.Manifold:

@@ -17,6 +17,7 @@ import numpy as np
 from dm_control import mjcf
 
 from nonprehensile_gym.constants import CONDIM, FRICTION, OBJECT_DENSITY, TIMESTEP
+from nonprehensile_gym.geometry import canonical_yaw, random_quaternions, rotation_angle, up_in_object
 from nonprehensile_gym.objects.library import ObjectAsset, StablePose
 from nonprehensile_gym.objects.mjcf import object_fragment
 
@@ -69,40 +70,6 @@ def _compile(root: mjcf.RootElement) -> tuple[mujoco.MjModel, mujoco.MjData]:
     return model, mujoco.MjData(model)
 
 
-def rotation_angle(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
-    """Rotation angle between unit quaternions (..., 4), rad."""
-    dot = np.abs(np.sum(q0 * q1, axis=-1))
-    return 2.0 * np.arccos(np.clip(dot, -1.0, 1.0))
-
-
-def _up_in_object(quat: np.ndarray) -> np.ndarray:
-    """World +z in the object frame for (..., 4) quaternions (w, x, y, z): (..., 3)."""
-    w, x, y, z = np.moveaxis(quat, -1, 0)
-    # third row of R(q), i.e. R^T e_z
-    return np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1)
-
-
-def _canonical_yaw(quat: np.ndarray) -> np.ndarray:
-    """Rotate ``quat`` about world z so that the object's x axis (or y, if x is nearly
-    vertical) points along world +x in projection. Removes the arbitrary yaw of a drop."""
-    mat = np.empty(9)
-    mujoco.mju_quat2Mat(mat, quat)
-    mat = mat.reshape(3, 3)
-    axis = mat[:, 0] if np.hypot(*mat[:2, 0]) > 0.3 else mat[:, 1]
-    yaw = np.arctan2(axis[1], axis[0])
-    rot = np.array([np.cos(-yaw / 2), 0.0, 0.0, np.sin(-yaw / 2)])
-    out = np.empty(4)
-    mujoco.mju_mulQuat(out, rot, quat)
-    return out / np.linalg.norm(out)
-
-
-def random_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:
-    """(n, 4) uniformly distributed unit quaternions (w, x, y, z), w >= 0."""
-    q = rng.normal(size=(n, 4))
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    return q * np.where(q[:, :1] < 0, -1.0, 1.0)
-
-
 def find_stable_poses(
     asset: ObjectAsset, settings: DropSettings = DropSettings()
 ) -> tuple[list[StablePose], dict]:
@@ -134,20 +101,20 @@ def find_stable_poses(
     if len(quats) == 0:
         raise RuntimeError(f"{asset.name}: no drop came to rest in {settings.settle_time} s")
 
-    clusters = _cluster(_up_in_object(quats), np.deg2rad(settings.cluster_angle_deg))
+    clusters = _cluster(up_in_object(quats), np.deg2rad(settings.cluster_angle_deg))
     verifier = _Verifier(asset, settings)
     kept: list[tuple[np.ndarray, float, int]] = []
     rejected = 0
     for members, representative in clusters:
-        result = verifier.resettle(_canonical_yaw(quats[representative]), radius)
+        result = verifier.resettle(canonical_yaw(quats[representative]), radius)
         if result is None:
             rejected += 1
             continue
         quat, height = result
         # two clusters may settle into the same pose once alone: merge them
-        up = _up_in_object(quat)
+        up = up_in_object(quat)
         for j, (q, h, count) in enumerate(kept):
-            if np.dot(_up_in_object(q), up) > np.cos(np.deg2rad(settings.cluster_angle_deg)):
+            if np.dot(up_in_object(q), up) > np.cos(np.deg2rad(settings.cluster_angle_deg)):
                 kept[j] = (q, h, count + len(members))
                 break
         else:
@@ -196,7 +163,7 @@ class _Verifier:
         mujoco.mj_forward(model, data)
         mujoco.mj_step(model, data, nstep=round(s.settle_time / TIMESTEP))
         # the resting pose, yaw canonical again (it may have drifted while settling)
-        quat = _canonical_yaw(data.qpos[3:7].copy())
+        quat = canonical_yaw(data.qpos[3:7].copy())
         height = float(data.qpos[2])
         if not stays_at_rest(model, data, quat, height, s.verify_time, s.verify_position_tol,
                              np.deg2rad(s.verify_angle_tol_deg)):  # fmt: skip

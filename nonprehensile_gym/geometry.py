@@ -1,0 +1,73 @@
+"""Rotation and pose maths, in one place.
+
+Conventions everywhere in the package: quaternions are (w, x, y, z) (MuJoCo's), unit
+length; a pose is a position (3,) in m and a quaternion, or the (4, 4) homogeneous
+transform object -> world built from them. Only numpy and MuJoCo's own quaternion
+routines are used, so that the runtime and the asset tools compute the same bits.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+
+def pose_matrix(position, quaternion) -> np.ndarray:
+    """(4, 4) homogeneous transform from a position (3,) m and a quaternion (w, x, y, z)."""
+    mat = np.empty(9)
+    mujoco.mju_quat2Mat(mat, np.asarray(quaternion, dtype=np.float64))
+    out = np.eye(4)
+    out[:3, :3] = mat.reshape(3, 3)
+    out[:3, 3] = position
+    return out
+
+
+def transform(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a (4, 4) homogeneous transform to (N, 3) points; returns (N, 3)."""
+    return points @ matrix[:3, :3].T + matrix[:3, 3]
+
+
+def quat_multiply(a, b) -> np.ndarray:
+    """(4,) Hamilton product a * b (rotate by b, then by a)."""
+    out = np.empty(4)
+    mujoco.mju_mulQuat(out, np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))
+    return out
+
+
+def yaw_quaternion(yaw: float) -> np.ndarray:
+    """(4,) rotation by ``yaw`` rad about world +z."""
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def rotation_angle(q0: np.ndarray, q1: np.ndarray) -> np.ndarray:
+    """Rotation angle between unit quaternions (..., 4), rad, in [0, pi]."""
+    dot = np.abs(np.sum(np.asarray(q0) * np.asarray(q1), axis=-1))
+    return 2.0 * np.arccos(np.clip(dot, -1.0, 1.0))
+
+
+def random_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n, 4) uniformly distributed unit quaternions (w, x, y, z), w >= 0."""
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    return q * np.where(q[:, :1] < 0, -1.0, 1.0)
+
+
+def up_in_object(quat: np.ndarray) -> np.ndarray:
+    """World +z expressed in the object frame for (..., 4) quaternions: (..., 3).
+
+    The object's resting face is the one whose outward normal is -up, so this vector
+    identifies a stable pose up to yaw."""
+    w, x, y, z = np.moveaxis(np.asarray(quat), -1, 0)
+    # third row of R(q), i.e. R^T e_z
+    return np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1)
+
+
+def canonical_yaw(quat: np.ndarray) -> np.ndarray:
+    """Rotate ``quat`` about world z so that the object's x axis (or y, if x is nearly
+    vertical) points along world +x in projection. Removes the arbitrary yaw of a drop."""
+    mat = np.empty(9)
+    mujoco.mju_quat2Mat(mat, np.asarray(quat, dtype=np.float64))
+    mat = mat.reshape(3, 3)
+    axis = mat[:, 0] if np.hypot(*mat[:2, 0]) > 0.3 else mat[:, 1]
+    out = quat_multiply(yaw_quaternion(-np.arctan2(axis[1], axis[0])), quat)
+    return out / np.linalg.norm(out)
