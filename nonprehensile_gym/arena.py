@@ -11,6 +11,7 @@ import numpy as np
 from dm_control import mjcf
 
 from nonprehensile_gym.constants import CONDIM, FRICTION, TIMESTEP
+from nonprehensile_gym.contact import CONE, NOSLIP_ITERATIONS, SOLIMP, SOLREF
 
 BIN_CENTER = np.array([0.5, 0.0, 0.065])
 """Centre of the top of the bin floor, world frame, m."""
@@ -28,6 +29,9 @@ CAMERAS = {
     "right": ((0.2, -0.4, 0.365), 60.0),
 }
 """The depth cameras of the HACMan task: world positions (m) and vertical fields of view."""
+
+OVERVIEW_CAMERA = "overview"
+"""Name of the rendering camera (a three-quarter view of the whole bin; never ray-cast)."""
 
 ARENA_GROUP = 0
 """Geom group of the drawn arena (ray-cast by the depth cameras)."""
@@ -59,7 +63,8 @@ def bin_arena(friction=FRICTION) -> mjcf.RootElement:
     """
     root = mjcf.RootElement(model="pose_align_bin")
     root.option.timestep = TIMESTEP
-    root.option.cone = "pyramidal"
+    root.option.cone = CONE
+    root.option.noslip_iterations = NOSLIP_ITERATIONS
     root.compiler.angle = "radian"
     root.visual.headlight.ambient = (0.35, 0.35, 0.35)
     root.visual.map.znear = 0.01
@@ -74,8 +79,8 @@ def bin_arena(friction=FRICTION) -> mjcf.RootElement:
     wb.add("light", name="top", pos=(cx, cy, 1.5), dir=(0, 0, -1), diffuse=(0.6, 0.6, 0.6), castshadow=True)
     wb.add("light", name="side", pos=(cx + 1.0, cy - 1.0, 1.2), dir=(-1, 1, -1), diffuse=(0.3, 0.3, 0.3))
     # collision: floor and four inward-facing wall planes (normals along their +z)
-    contact = dict(type="plane", size=(1, 1, 0.01), friction=friction, condim=CONDIM, group=PLANE_GROUP,
-                   rgba=(0, 0, 0, 0))  # fmt: skip
+    contact = dict(type="plane", size=(1, 1, 0.01), friction=friction, condim=CONDIM, solref=SOLREF,
+                   solimp=SOLIMP, group=PLANE_GROUP, rgba=(0, 0, 0, 0))  # fmt: skip
     wb.add("geom", name="floor", pos=(cx, cy, floor), **contact)
     for name, pos, zaxis in (
         ("wall_px", (cx + hx, cy, floor), (-1, 0, 0)),
@@ -100,5 +105,5 @@ def bin_arena(friction=FRICTION) -> mjcf.RootElement:
     for name, (pos, fovy) in CAMERAS.items():
         wb.add("camera", name=name, pos=pos, xyaxes=look_at_xyaxes(pos, BIN_CENTER), fovy=fovy)
     overview = (cx + 0.55, cy - 0.55, floor + 0.55)
-    wb.add("camera", name="overview", pos=overview, xyaxes=look_at_xyaxes(overview, BIN_CENTER), fovy=45.0)
+    wb.add("camera", name=OVERVIEW_CAMERA, pos=overview, xyaxes=look_at_xyaxes(overview, BIN_CENTER), fovy=45.0)
     return root

@@ -43,9 +43,12 @@ class PoseAlign6DEnv(gym.Env):
 
     The poke: the fingertip is placed at p + 4 cm n (n: outward normal at the contact point p,
     from the ray-cast hit) if that is collision-free and reachable; it approaches via
-    p + 2 cm n to p, pushes three times to (current fingertip + 3 cm * motion), 0.5 s each,
-    retreats, lifts clear and leaves; the object settles until at rest (linear speed
-    < 5 mm/s and angular speed < 0.05 rad/s for 0.1 s) or for at most 2 s. An invalid poke
+    p + 2 cm n to p, pushes three times to (current fingertip + 3 cm * motion), 0.5 s each
+    (the setpoint never leads the fingertip by more than 1 cm: full force, no lunge), backs
+    off without lifting the object until the fingers touch nothing (never teleporting while
+    touching; ``info["poke_stuck"]`` if no direction frees them) and leaves; the object
+    settles until at rest (linear speed < 5 mm/s and angular speed < 0.05 rad/s for 0.1 s)
+    or for at most 2 s. The contact model is in ``nonprehensile_gym.contact``. An invalid poke
     (pre-contact pose in collision or out of reach) runs no motion, counts as a step and
     sets ``info["poke_valid"] = False``. A malformed action (wrong keys, shapes or dtypes,
     non-finite or out-of-range motion, location out of range) raises ``ValueError``.
@@ -120,7 +123,7 @@ class PoseAlign6DEnv(gym.Env):
 
     ## Information
     ``is_success``, ``distance`` (m), ``observed_flow_distance`` (m), ``poke_valid``,
-    ``poke_invalid_reason``, ``object``, ``category``, ``split``, ``scale``,
+    ``poke_invalid_reason``, ``poke_stuck``, ``object``, ``category``, ``split``, ``scale``,
     ``object_pose`` and ``goal_pose`` ((7,): position m, quaternion w x y z),
     ``physics_steps`` and ``settle_steps`` (of this step; at reset, the drop's),
     ``physics_error`` when the simulation diverged, and ``poke_frames`` (a list of
@@ -156,9 +159,11 @@ class PoseAlign6DEnv(gym.Env):
     ## Version History
     - v0 (package 0.2.0): ``reset(options=...)`` (object, scale, goal, initial pose);
       ``include_normals``; ``success_distance``; ``render_poke_fps``; ``motion`` accepts
-      any real numeric (3,) array; the spec states the boundary and physics-error rules.
-      Restoring the state after a goal's rest check now restores the solver's warm start
-      too, so episodes differ from 0.1.0 in the last bits (still bit-reproducible).
+      any real numeric (3,) array; the spec states the boundary and physics-error rules;
+      ``info["poke_stuck"]``. Physics: a stiff contact model for gram-scale objects
+      (``contact.py``: direct stiffness-damping, elliptic cone, finger friction 1.5), a
+      1 cm cap on the setpoint's lead in the pushes, a retreat that never lifts or carries the object,
+      stable poses (the 6D goals) recomputed under that contact. Episodes differ from 0.1.0.
     - v0 (package 0.1.0): initial release (object library format 1, multi-part CoACD
       collision, ray-cast observations, early settling).
     """

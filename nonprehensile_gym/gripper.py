@@ -15,6 +15,7 @@ from dm_control import mjcf
 
 from nonprehensile_gym.arena import BIN_CENTER
 from nonprehensile_gym.constants import CONDIM
+from nonprehensile_gym.contact import FINGER_FRICTION, SOLIMP, SOLREF
 
 SLIDE_JOINTS = ("slide_x", "slide_y", "slide_z")
 """Names of the slide joints (and of their actuators) along world x, y, z; qpos = TCP, m."""
@@ -62,7 +63,7 @@ def gripper() -> mjcf.RootElement:
     body.add("inertial", pos=(0, 0, 0.08), mass=HAND_MASS, diaginertia=(0.003, 0.001, 0.003))
     hx, hy, hz = FINGER_HALF_SIZE
     finger = dict(type="box", size=(hx, hy / 2, hz), group=GRIPPER_GROUP, rgba=(0.85, 0.85, 0.85, 1.0),
-                  friction=(0.8, 0.005, 0.0001), condim=CONDIM, mass=0.0)  # fmt: skip
+                  friction=FINGER_FRICTION, condim=CONDIM, solref=SOLREF, solimp=SOLIMP, mass=0.0)  # fmt: skip
     body.add("geom", name=FINGER_GEOMS[0], pos=(0, hy / 2, hz), **finger)
     body.add("geom", name=FINGER_GEOMS[1], pos=(0, -hy / 2, hz), **finger)
     drawn = dict(contype=0, conaffinity=0, group=GRIPPER_GROUP, mass=0.0)

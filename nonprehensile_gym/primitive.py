@@ -4,11 +4,14 @@ Sequence (fingertip = TCP, n = outward surface normal at the contact point p):
 1. pre-contact: teleport the gripper (in free space) to p + 4 cm n; the poke is invalid
    if the fingers would be in collision there or the point is out of the workspace;
 2. approach: p + 2 cm n, then p (0.25 s each);
-3. push three times, each to (current TCP + 3 cm * motion), 0.5 s each;
+3. push three times, each to (current TCP + 3 cm * motion), 0.5 s each; in the approach
+   and the pushes the setpoint never leads the fingertip by more than ``max_lead`` (1 cm,
+   where the position actuator's force reaches its bound), so a blocked finger presses
+   with the full force but cannot lunge when the object gives way;
 4. retreat without lifting the object: stop pushing (the setpoint jumps to where the
    fingertip is), then back off in 5 mm steps until the fingers touch nothing, trying in
    turn the contact normal as it has turned with the object, the reverse of the motion,
-   the original normal and straight up. A direction along which the object rises with the
+   the original normal, straight up, then sideways. A direction along which the object rises with the
    finger (by more than ``carry_guard``) is a hook: the finger goes back along it and tries
    the next. Only once the fingers touch nothing is the gripper parked (teleported) out of
    the way; if no direction frees them, the gripper holds where it is while the object
@@ -30,8 +33,20 @@ import mujoco
 import numpy as np
 
 from nonprehensile_gym.constants import TIMESTEP
-from nonprehensile_gym.gripper import WORKSPACE_HIGH, WORKSPACE_LOW
+from nonprehensile_gym.gripper import MAX_FORCE, POSITION_GAIN, WORKSPACE_HIGH, WORKSPACE_LOW
 from nonprehensile_gym.physics import PoseAlignPhysics
+
+MIN_NORMAL_LENGTH = 1e-6
+"""A contact normal shorter than this (before normalisation) has no direction: the poke is
+invalid rather than a NaN teleport."""
+
+MAX_LEAD = MAX_FORCE / POSITION_GAIN
+"""How far (m) the setpoint may run ahead of the fingertip: 1 cm, where the actuator
+reaches its 20 N bound, so a blocked finger presses with the full force but cannot lunge
+when the object gives way (uncapped, it shot up to 9 cm). Measured (README, "Decisions"):
+a 3 cm cap lets the planner flip the cube more often (cube 6D 0.75 against 0.50,
+procedural44 6D 0.89 against 0.84) but brings back carry in the retreat (2 of 2,112
+random pokes against 0) and faster impacts; carrying is a correctness bug, so 1 cm."""
 
 SETPOINT_EVERY = 25
 """Physics steps between setpoint updates of a motion ramp (50 ms; the position
@@ -54,6 +69,7 @@ class PokeParams:
     push_distance: float = 0.03  # m per push per unit of motion
     pushes: int = 3
     approach_time: float = 0.25  # s per approach move
+    max_lead: float = MAX_LEAD  # m the setpoint may lead the TCP (full force, no lunge)
     push_time: float = 0.5  # s per push
     retreat_step: float = 0.005  # m per back-off step while the fingers still touch something
     retreat_step_time: float = 0.025  # s per back-off step (0.2 m/s)
@@ -63,6 +79,18 @@ class PokeParams:
     rest_linear_speed: float = 0.005  # m/s
     rest_angular_speed: float = 0.05  # rad/s
     rest_hold_time: float = 0.1  # s below both thresholds
+
+    def __post_init__(self):
+        for name in ("precontact_offset", "approach_offset", "approach_time", "max_lead", "push_time",
+                     "retreat_step", "retreat_step_time", "retreat_distance", "carry_guard", "max_settle_time",
+                     "rest_linear_speed", "rest_angular_speed", "rest_hold_time"):  # fmt: skip
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and 0 < value < float("inf")):
+                raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
+        if not (isinstance(self.pushes, int) and self.pushes >= 0) or isinstance(self.pushes, bool):
+            raise ValueError(f"pushes: must be an integer >= 0, got {self.pushes!r}")
+        if self.push_distance < 0:
+            raise ValueError(f"push_distance: must be >= 0 m, got {self.push_distance!r}")
 
 
 @dataclass
@@ -141,13 +169,25 @@ class _Runner:
         if error is not None:
             raise _Diverged(error)
 
-    def move(self, target: np.ndarray, duration: float) -> None:
-        """Ramp the TCP setpoint linearly from where it is to ``target`` over ``duration``."""
+    def move(self, target: np.ndarray, duration: float, max_lead: float | None = None) -> None:
+        """Ramp the TCP setpoint linearly from where it is to ``target`` over ``duration``.
+
+        ``max_lead`` (m): the setpoint is kept at most this far ahead of the fingertip. A
+        blocked finger still presses with the force of that lead, but when the object gives
+        way the finger can only lunge that far (not to a setpoint centimetres beyond it),
+        which is what launched gram-scale objects at metres per second.
+        """
         start = self.data.ctrl[:3].copy()
         target = np.clip(target, WORKSPACE_LOW, WORKSPACE_HIGH)
         updates = max(1, round(duration / TIMESTEP / SETPOINT_EVERY))
         for k in range(1, updates + 1):
-            self.physics.set_tcp_target(start + (target - start) * (k / updates))
+            goal = start + (target - start) * (k / updates)
+            if max_lead is not None:
+                tcp = self.physics.tcp_position()
+                lead = float(np.linalg.norm(goal - tcp))
+                if lead > max_lead:
+                    goal = tcp + (goal - tcp) * (max_lead / lead)
+            self.physics.set_tcp_target(goal)
             self.step(SETPOINT_EVERY)
 
 
@@ -205,11 +245,26 @@ def poke(physics: PoseAlignPhysics, point: np.ndarray, normal: np.ndarray, motio
             motion and the settling (video recording); changes nothing in the simulation.
     """
     normal = np.asarray(normal, dtype=np.float64)
-    normal = normal / np.linalg.norm(normal)
+    length = np.linalg.norm(normal)
+    if not (np.isfinite(length) and length > MIN_NORMAL_LENGTH):
+        # a voxel that averaged the two sides of a thin wall has no outward direction
+        return PokeResult(valid=False, reason="contact normal undefined (zero or non-finite)")
+    normal = normal / length
+    runner = _Runner(physics, frame_hook)
+    if physics.finger_contacts():
+        # still held against the object by a stuck poke: free it first, never teleport it
+        try:
+            freed = _retreat(runner, params, [np.array(d, dtype=np.float64) for d in _UNSTICK_DIRECTIONS])
+            runner.check()
+        except _Diverged as e:
+            return PokeResult(valid=False, reason="gripper stuck", steps=runner.steps, error=str(e))
+        if not freed:
+            return PokeResult(valid=False, reason="the gripper is still in contact after the last poke",
+                              steps=runner.steps, stuck=True)  # fmt: skip
+        physics.park_gripper()
     reason = precontact_reason(physics, point, normal, params)
     if reason:
-        return PokeResult(valid=False, reason=reason)
-    runner = _Runner(physics, frame_hook)
+        return PokeResult(valid=False, reason=reason, steps=runner.steps)
     motion = np.asarray(motion, dtype=np.float64)
     settle_steps, stuck = 0, False
 
@@ -220,12 +275,13 @@ def poke(physics: PoseAlignPhysics, point: np.ndarray, normal: np.ndarray, motio
     try:
         phase("approach")
         physics.teleport_gripper(point + params.precontact_offset * normal)
-        runner.move(point + params.approach_offset * normal, params.approach_time)
-        runner.move(point, params.approach_time)
+        runner.move(point + params.approach_offset * normal, params.approach_time, params.max_lead)
+        runner.move(point, params.approach_time, params.max_lead)
         contact_quat = physics.object_quaternion()
         phase("push")
         for _ in range(params.pushes):
-            runner.move(physics.tcp_position() + params.push_distance * motion, params.push_time)
+            target = physics.tcp_position() + params.push_distance * motion
+            runner.move(target, params.push_time, params.max_lead)
         phase("retreat")
         freed = _retreat(runner, params, _retreat_directions(physics, normal, motion, contact_quat))
         runner.check()
@@ -243,6 +299,10 @@ def poke(physics: PoseAlignPhysics, point: np.ndarray, normal: np.ndarray, motio
     except _Diverged as e:
         return PokeResult(valid=True, steps=runner.steps, settle_steps=settle_steps, error=str(e))
     return PokeResult(valid=True, steps=runner.steps, settle_steps=settle_steps, stuck=stuck)
+
+
+_UNSTICK_DIRECTIONS = ((0, 0, 1), (1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0))
+"""Back-off directions of a gripper left touching by a stuck poke (up, then sideways)."""
 
 
 def _retreat_directions(physics: PoseAlignPhysics, normal: np.ndarray, motion: np.ndarray,

@@ -14,7 +14,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from nonprehensile_gym.arena import ARENA_GROUP
+from nonprehensile_gym.arena import ARENA_GROUP, OVERVIEW_CAMERA
 from nonprehensile_gym.gripper import GRIPPER_GROUP
 from nonprehensile_gym.objects.mjcf import VISUAL_GROUP
 from nonprehensile_gym.scene import GHOST_GROUP
@@ -36,7 +36,7 @@ class FrameRenderer:
         self._option = mujoco.MjvOption()
         self._option.geomgroup[:] = [int(g in SHOWN_GROUPS) for g in range(6)]
 
-    def render(self, physics, camera: str = "overview") -> np.ndarray:
+    def render(self, physics, camera: str = OVERVIEW_CAMERA) -> np.ndarray:
         model = physics.model.ptr
         key = id(model)
         if key not in self._renderers:

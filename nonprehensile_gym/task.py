@@ -177,7 +177,7 @@ class PoseAlignTask:
         else:
             raise RuntimeError(f"reset: {MAX_RESET_TRIES} drops in a row diverged; last: {info['physics_error']}")
         steps = self.episode.reset_steps
-        info.update(poke_valid=True, poke_invalid_reason="", physics_steps=steps, settle_steps=steps)
+        info.update(poke_valid=True, poke_invalid_reason="", poke_stuck=False, physics_steps=steps, settle_steps=steps)
         return obs, info
 
     def _parse_options(self, options: dict | None) -> dict:
@@ -303,8 +303,8 @@ class PoseAlignTask:
         location, motion = self.validate_action(action)
         result = self.poke(location, motion, frame_hook)
         obs, info = self._observe(rng, result.error)
-        info.update(poke_valid=result.valid, poke_invalid_reason=result.reason, physics_steps=result.steps,
-                    settle_steps=result.settle_steps)  # fmt: skip
+        info.update(poke_valid=result.valid, poke_invalid_reason=result.reason, poke_stuck=result.stuck,
+                    physics_steps=result.steps, settle_steps=result.settle_steps)  # fmt: skip
         failed = "physics_error" in info
         return Transition(obs, reward(info["distance"]), bool(info["is_success"]) and not failed, failed, info)
 

@@ -349,3 +349,40 @@ def test_the_env_and_the_task_share_one_config():
     with pytest.raises(ValueError, match=r"unknown task option.*num_pionts.*valid"):
         PoseAlign6DEnv(num_pionts=3)
     assert nonprehensile_gym.TaskConfig is TaskConfig
+
+
+# ---------------------------------------------------------------------- packaging
+def test_save_video_names_the_video_extra_when_a_library_is_missing(tmp_path, monkeypatch):
+    from nonprehensile_gym import rendering
+
+    frames = [np.zeros((4, 4, 3), np.uint8)] * 2
+    real_import = __import__
+
+    def no_video_libraries(name, *args, **kwargs):
+        if name.split(".")[0] in ("PIL", "imageio"):
+            raise ImportError(f"No module named {name!r}")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr("builtins.__import__", no_video_libraries)
+    monkeypatch.setattr("importlib.import_module", lambda name: no_video_libraries(name))
+    for suffix, package in ((".gif", "Pillow"), (".mp4", "imageio")):
+        with pytest.raises(ImportError, match=rf"{package}.*nonprehensile-gym\[video\]"):
+            rendering.save_video(frames, tmp_path / f"episode{suffix}")
+
+
+@pytest.mark.slow
+def test_the_sdist_carries_the_licence_and_the_readme_images(tmp_path):
+    import tarfile
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    subprocess.run([sys.executable, "-m", "hatchling", "build", "-t", "sdist", "-d", str(tmp_path)], cwd=repo,
+                   check=True, capture_output=True)  # fmt: skip
+    (sdist,) = tmp_path.glob("*.tar.gz")
+    with tarfile.open(sdist) as tar:
+        names = {n.split("/", 1)[1] for n in tar.getnames() if "/" in n}
+    readme = (repo / "README.md").read_text()
+    images = set(re.findall(r"\]\((docs/[^)]+)\)", readme))
+    assert images and images <= names, images - names
+    assert "LICENSE" in names
+

@@ -85,6 +85,11 @@ def test_an_invalid_poke_runs_no_motion_and_leaves_the_object_still():
     assert info["physics_steps"] == 0 and not truncated
     obj = slice(6, 13)
     assert np.array_equal(env.task.physics.data.qpos[obj], before[obj])
+    # a normal with no direction (a voxel averaging both sides of a thin wall) is invalid too
+    env.task.episode.object_normals[1] = 0.0
+    obs, reward, terminated, truncated, info = env.step({"location": 1, "motion": np.array([0.5, 0, 0], np.float32)})
+    assert info["poke_valid"] is False and "normal undefined" in info["poke_invalid_reason"] and not truncated
+    assert np.array_equal(env.task.physics.data.qpos[obj], before[obj])
 
 
 def test_the_reward_is_zero_and_success_true_at_the_goal():

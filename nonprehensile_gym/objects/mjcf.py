@@ -12,6 +12,7 @@ import numpy as np
 from dm_control import mjcf
 
 from nonprehensile_gym.constants import CONDIM, FRICTION, OBJECT_DENSITY
+from nonprehensile_gym.contact import SOLIMP, SOLREF
 from nonprehensile_gym.objects.library import ObjectAsset
 
 OBJECT_BODY = "object"
@@ -71,8 +72,8 @@ def object_fragment(
         mesh = root.asset.add("mesh", name=f"part_{i:03d}", file=str(path), scale=[scale] * 3)
         body.add(
             "geom", name=f"part_{i:03d}", type="mesh", mesh=mesh, group=COLLISION_GROUP,
-            friction=friction, condim=CONDIM, contype=contype, conaffinity=conaffinity,
-            rgba=(0.8, 0.4, 0.2, 1.0),
+            friction=friction, condim=CONDIM, solref=SOLREF, solimp=SOLIMP, contype=contype,
+            conaffinity=conaffinity, rgba=(0.8, 0.4, 0.2, 1.0),
         )  # fmt: skip
     if visual:
         mesh = root.asset.add("mesh", name=VISUAL_GEOM, file=str(asset.visual_path), scale=[scale] * 3)

@@ -17,6 +17,7 @@ import numpy as np
 from dm_control import mjcf
 
 from nonprehensile_gym.constants import CONDIM, FRICTION, OBJECT_DENSITY, TIMESTEP
+from nonprehensile_gym.contact import CONE, NOSLIP_ITERATIONS, SOLIMP, SOLREF
 from nonprehensile_gym.geometry import canonical_yaw, random_quaternions, rotation_angle, up_in_object
 from nonprehensile_gym.objects.library import ObjectAsset, StablePose
 from nonprehensile_gym.objects.mjcf import object_fragment
@@ -43,14 +44,17 @@ class DropSettings:
 def floor_scene(asset: ObjectAsset, copies: int, spacing: float = 0.25) -> mjcf.RootElement:
     """A floor plane (z = 0) and ``copies`` free copies of the object on an x-y grid.
 
-    The copies collide with the floor only. The floor has the object's friction, so that
-    MuJoCo's max-combination of the two geoms gives the benchmark's contact.
+    The copies collide with the floor only. The floor has the object's friction and the
+    bin's contact model (:mod:`nonprehensile_gym.contact`: cone, noslip, solref, solimp),
+    so that the object-floor contact is exactly the environment's.
     """
     root = mjcf.RootElement(model=f"{asset.name}_floor")
     root.option.timestep = TIMESTEP
+    root.option.cone = CONE
+    root.option.noslip_iterations = NOSLIP_ITERATIONS
     root.worldbody.add(
         "geom", name="floor", type="plane", size=(2, 2, 0.1), friction=FRICTION, condim=CONDIM,
-        contype=_FLOOR_BITS, conaffinity=_OBJECT_BITS,
+        solref=SOLREF, solimp=SOLIMP, contype=_FLOOR_BITS, conaffinity=_OBJECT_BITS,
     )  # fmt: skip
     side = int(np.ceil(np.sqrt(copies)))
     for k in range(copies):
@@ -165,6 +169,10 @@ class _Verifier:
         # the resting pose, yaw canonical again (it may have drifted while settling)
         quat = canonical_yaw(data.qpos[3:7].copy())
         height = float(data.qpos[2])
+        # verify the pose as it will be stored (rounded): under the stiff contact a pose
+        # balanced on an edge can stay put exactly and still fall from the rounded one
+        quat = np.array([round(float(v), 9) for v in quat])
+        height = round(height, 7)
         if not stays_at_rest(model, data, quat, height, s.verify_time, s.verify_position_tol,
                              np.deg2rad(s.verify_angle_tol_deg)):  # fmt: skip
             return None

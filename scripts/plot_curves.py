@@ -1,0 +1,117 @@
+"""Success vs env steps of the reference agents, read from their TensorBoard runs.
+
+Every run folder ``runs/{env_id}__{exp_name}__{seed}__{time}`` is one seed of one agent; the
+curves are the mean over seeds with a band of one standard deviation (min-max with 2 seeds),
+on a common grid of env steps (each run's last value is carried to the right only up to its
+own last step). Reference levels: the scripted planar pusher (0.87 on cube-planar, 0.39 on
+planar with all objects; README) and a uniformly random policy (measured by
+``benchmarks/learning.py --random-baseline``, or given with --random).
+
+    python scripts/plot_curves.py runs --env-id PoseAlignCubePlanar-v0 --out docs/learning_cube_planar.png
+    python scripts/plot_curves.py runs --tag charts/success_rate     # training episodes instead of evaluation
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+SCRIPTED = {"PoseAlignCubePlanar-v0": 0.87, "PoseAlignPlanar-v0": 0.39, "PoseAlign6D-v0": 0.10}
+"""The scripted pusher's success (README, benchmarks/scripted_baseline.py --episodes 100)."""
+
+
+def read_scalars(run: Path, tag: str) -> tuple[np.ndarray, np.ndarray]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run), size_guidance={"scalars": 0})
+    acc.Reload()
+    if tag not in acc.Tags()["scalars"]:
+        return np.zeros(0), np.zeros(0)
+    events = acc.Scalars(tag)
+    steps = np.array([e.step for e in events], float)
+    values = np.array([e.value for e in events], float)
+    order = np.argsort(steps, kind="stable")  # a resumed run appends to the same folder
+    steps, values = steps[order], values[order]
+    last = np.r_[steps[1:] != steps[:-1], True]  # keep the last value written at each step
+    return steps[last], values[last]
+
+
+def collect(root: Path, env_id: str, tag: str) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    curves = defaultdict(list)
+    for run in sorted(p for p in root.iterdir() if p.is_dir()):
+        parts = run.name.split("__")
+        if len(parts) < 4 or parts[0] != env_id:
+            continue
+        steps, values = read_scalars(run, tag)
+        if len(steps):
+            curves[parts[1]].append((steps, values))
+    return dict(curves)
+
+
+def mean_band(runs: list[tuple[np.ndarray, np.ndarray]], points: int = 100):
+    end = min(s[-1] for s, _ in runs)  # the grid stops where the shortest seed stops
+    grid = np.linspace(min(s[0] for s, _ in runs), end, points)
+    ys = np.stack([np.interp(grid, s, v) for s, v in runs])
+    mean = ys.mean(0)
+    if len(runs) >= 3:
+        lo, hi = mean - ys.std(0), mean + ys.std(0)
+    else:
+        lo, hi = ys.min(0), ys.max(0)
+    return grid, mean, lo, hi
+
+
+def main():
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("root", type=Path, nargs="?", default=Path("runs"))
+    parser.add_argument("--env-id", default="PoseAlignCubePlanar-v0")
+    parser.add_argument("--tag", default="eval/train_success_rate", help="a scalar tag of the runs")
+    parser.add_argument("--random", type=float, default=None, help="the random policy's success (a line)")
+    parser.add_argument(
+        "--scripted", type=float, default=None, help="the scripted pusher's success (default: README)"
+    )
+    parser.add_argument(
+        "--budget", default="", help="text under the title: env steps, wall time, updates/s, machine"
+    )
+    parser.add_argument("--out", type=Path, default=Path("runs/learning.png"))
+    a = parser.parse_args()
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves = collect(a.root, a.env_id, a.tag)
+    if not curves:
+        raise SystemExit(f"no runs of {a.env_id} with the tag {a.tag!r} under {a.root}")
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, runs in sorted(curves.items()):
+        grid, mean, lo, hi = mean_band(runs)
+        ax.plot(grid, mean, label=f"{name} ({len(runs)} seed{'s' * (len(runs) > 1)})")
+        ax.fill_between(grid, lo, hi, alpha=0.2)
+        print(
+            f"{name}: {len(runs)} seeds, final {mean[-1]:.2f} [{lo[-1]:.2f}, {hi[-1]:.2f}] at {grid[-1]:.0f} env steps"
+        )
+    scripted = a.scripted if a.scripted is not None else SCRIPTED.get(a.env_id)
+    if scripted is not None:
+        ax.axhline(scripted, color="k", ls="--", lw=1, label=f"scripted pusher ({scripted:.2f})")
+    if a.random is not None:
+        ax.axhline(a.random, color="gray", ls=":", lw=1, label=f"random policy ({a.random:.2f})")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("success rate" + (" (deterministic evaluation)" if a.tag.startswith("eval/") else ""))
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(a.env_id + (f"\n{a.budget}" if a.budget else ""), fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(a.out, dpi=120)
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,370 @@
+"""The reference agents' promises: agents/hacman.py (HACMan's HybridTD3) and agents/hysac.py (HySAC).
+
+The agent files are single-file scripts, not a package: they are imported here by path. Every
+test runs on CPU with the tiny network, 64 + 64 points and 64 x 64 cameras on the cube task.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import math
+import shutil
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+import torch.distributions as D
+
+import nonprehensile_gym  # noqa: F401
+
+AGENTS = Path(__file__).resolve().parents[1] / "agents"
+
+
+def load_agent(name: str):
+    if f"agent_{name}" in sys.modules:
+        return sys.modules[f"agent_{name}"]
+    spec = importlib.util.spec_from_file_location(f"agent_{name}", AGENTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up here
+    spec.loader.exec_module(module)
+    return module
+
+
+hacman, hysac = load_agent("hacman"), load_agent("hysac")
+N = 64
+
+
+def small_args(agent, **overrides):
+    """The CPU test setting: tiny net, few points, a short run with little warm-up."""
+    kw = {
+        "env_id": "PoseAlignCubePlanar-v0",
+        "net": "tiny",
+        "num_points": N,
+        "camera_resolution": 64,
+        "total_timesteps": 160,
+        "learning_starts": 60,
+        "utd": 0.25,
+        "batch_size": 16,
+        "eval_every": 0,
+        "eval_episodes": 2,
+        "log_every": 5,
+        "torch_threads": 1,
+        "cuda": False,
+    }
+    kw.update(overrides)
+    return dataclasses.replace(agent.Args(), **kw)
+
+
+# ----------------------------------------------------------------------------------- the network
+@pytest.mark.parametrize("net", ["paper", "small", "tiny"])
+def test_fast_backbone_equals_plain_backbone(net):
+    """The fast path (shared geometry, ragged ball query, last layer on the requested rows only)
+    gives the plain padded path's features and gradients."""
+    torch.manual_seed(0)
+    backbone = hacman.Backbone(net, N)
+    points = torch.rand(3, 2 * N, 3) * torch.tensor([0.45, 0.54, 0.1]) + torch.tensor([0.275, -0.27, 0.06])
+    points[:, :N] = points[:, :N] * 0.2 + 0.4  # a compact object among the background
+    points[:, N - 5 : N] = points[:, :5]  # padding by repetition, as the env does
+    flow = torch.zeros_like(points)
+    flow[:, :N] = torch.randn(3, N, 3) * 0.1
+    plain = backbone(points, flow)  # geometry computed inside, padded neighbourhoods, every row
+    geo = hacman.geometry(points, N, net)
+    fast = backbone(points, flow, geo)
+    assert plain.shape == fast.shape == (3, N, backbone.feature_dim)
+    torch.testing.assert_close(fast, plain, rtol=1e-5, atol=1e-6)
+    rows = torch.randint(0, N, (3, 4))
+    torch.testing.assert_close(
+        backbone(points, flow, geo, rows=rows), hacman.gather(plain, rows), rtol=1e-5, atol=1e-6
+    )
+    grads = []
+    for g in (None, geo):
+        backbone.zero_grad()
+        (backbone(points, flow, g) ** 2).sum().backward()
+        grads.append(torch.cat([p.grad.flatten() for p in backbone.parameters()]))
+    torch.testing.assert_close(grads[1], grads[0], rtol=1e-4, atol=1e-5)
+
+
+def test_paper_backbone_has_hacmans_size():
+    assert 1.3e6 < sum(p.numel() for p in hacman.Backbone("paper", 400).parameters()) < 1.45e6
+
+
+def test_buffer_keeps_xyz_and_flow_within_a_quarter_millimetre():
+    rb = hacman.ReplayBuffer(10, N, 1, "cpu")
+    rng = np.random.default_rng(0)
+    points = (hacman.BIN_CENTER + rng.uniform(-0.27, 0.27, (2 * N, 3)) * [1, 1, 0.9] + [0, 0, 0.2]).astype(
+        np.float32
+    )
+    flow = np.concatenate([rng.uniform(-0.5, 0.5, (N, 3)), np.zeros((N, 3))]).astype(np.float32)
+    i = rb.add_obs(points, flow)
+    p, f = rb.observations(np.array([i]))
+    assert np.abs(p[0].numpy() - points).max() <= 2.5e-4
+    assert np.abs(f[0].numpy() - flow).max() <= 2.5e-4
+
+
+# ----------------------------------------------------------------------------------- the math
+def test_hysac_critic_target_and_actor_loss_equal_hand_computed_values():
+    # batch of 2, N = 2 points. Sample 0: pi_loc = (1/4, 3/4), Q' = (-1, -2), log pi_m = (0.5, -0.5).
+    logits = torch.tensor([[0.0, math.log(3.0)], [0.0, 0.0]])
+    q = torch.tensor([[-1.0, -2.0], [0.0, -1.0]])
+    motion_log_prob = torch.tensor([[0.5, -0.5], [0.0, 0.0]])
+    alpha_loc, alpha_m, gamma = 0.1, 0.2, 0.9
+    # V_0 = 1/4 (-1 - 0.1 ln(1/4) - 0.2 * 0.5) + 3/4 (-2 - 0.1 ln(3/4) + 0.2 * 0.5)
+    #     = 1/4 (-0.9613706) + 3/4 (-1.8712318) = -1.6437665;  y_0 = -0.3 + 0.9 V_0 = -1.7793898
+    # sample 1 terminated: y_1 = r_1 = -0.1
+    y = hysac.soft_target(
+        torch.tensor([-0.3, -0.1]),
+        torch.tensor([0.0, 1.0]),
+        logits,
+        q,
+        motion_log_prob,
+        alpha_loc,
+        alpha_m,
+        gamma,
+    )
+    torch.testing.assert_close(y, torch.tensor([-1.7793898, -0.1]))
+    # J_0 = -V_0 = 1.6437665; J_1 = 1/2 (0.1 ln(1/2) - 0) + 1/2 (0.1 ln(1/2) + 1) = 0.4306853; mean 1.0372259
+    loss, log_pi = hysac.hysac_actor_loss(logits, q, motion_log_prob, alpha_loc, alpha_m)
+    torch.testing.assert_close(loss, torch.tensor(1.0372259))
+    torch.testing.assert_close(log_pi.exp(), torch.tensor([[0.25, 0.75], [0.5, 0.5]]))
+
+
+def test_hysac_sums_over_points_not_means():
+    """Doubling the points with copies keeps the value (a mean would too); adding a zero-probability
+    point changes nothing, while a mean over points would shrink the loss."""
+    logits = torch.tensor([[0.0, 1.0, -1e9]])
+    q = torch.tensor([[-1.0, -2.0, -5.0]])
+    lp = torch.tensor([[0.3, 0.1, 0.0]])
+    loss3, _ = hysac.hysac_actor_loss(logits, q, lp, 0.1, 0.1)
+    loss2, _ = hysac.hysac_actor_loss(logits[:, :2], q[:, :2], lp[:, :2], 0.1, 0.1)
+    torch.testing.assert_close(loss3, loss2)
+
+
+def test_tanh_gaussian_log_prob_matches_torch_distributions_with_the_jacobian():
+    torch.manual_seed(0)
+    mean, log_std = torch.randn(5, 7, 3) * 0.5, torch.rand(5, 7, 3) * 2 - 1.5
+    u = mean + log_std.exp() * torch.randn(5, 7, 3)
+    u = u.clamp(-2.5, 2.5)  # away from the float32 saturation of atanh
+    reference = D.TransformedDistribution(D.Normal(mean, log_std.exp()), [D.TanhTransform()])
+    expected = reference.log_prob(torch.tanh(u)).sum(-1)
+    ours = hysac.tanh_gaussian_log_prob(u, mean, log_std)
+    torch.testing.assert_close(ours, expected, rtol=1e-4, atol=2e-4)
+    # the Jacobian term matters: without it the log-density is that of the Gaussian
+    assert (ours - D.Normal(mean, log_std.exp()).log_prob(u).sum(-1)).abs().min() > 1e-3
+    a, logp = hysac.sample_motion(mean, log_std)
+    assert a.shape == (5, 7, 3) and logp.shape == (5, 7) and a.abs().max() <= 1.0
+
+
+@pytest.mark.parametrize("entropy_low", [True, False])
+def test_temperature_losses_move_each_temperature_the_right_way(entropy_low):
+    """An entropy below its target raises its temperature; above it, lowers it."""
+    n = 16
+    log_alpha_loc = torch.tensor(math.log(0.1), requires_grad=True)
+    log_alpha_m = torch.tensor(math.log(0.1), requires_grad=True)
+    logits = torch.zeros(4, n)
+    if entropy_low:
+        logits[:, 0] = 20.0  # location entropy ~ 0 < 0.4 log n
+    motion_log_prob = torch.full(
+        (4, n), 10.0 if entropy_low else -10.0
+    )  # motion entropy -10 < -3, or 10 > -3
+    log_pi = torch.log_softmax(logits, -1)
+    loss_loc, loss_m = hysac.temperature_losses(
+        log_alpha_loc, log_alpha_m, log_pi, motion_log_prob, 0.4 * math.log(n), -3.0
+    )
+    opt = torch.optim.SGD([log_alpha_loc, log_alpha_m], lr=0.01)
+    (loss_loc + loss_m).backward()
+    opt.step()
+    sign = 1 if entropy_low else -1
+    assert sign * (log_alpha_loc.item() - math.log(0.1)) > 0
+    assert sign * (log_alpha_m.item() - math.log(0.1)) > 0
+
+
+def test_hacman_target_equals_its_formula_on_a_hand_built_example():
+    # sample 0: Q' = (-1, -2), T = 0.1: softmax(-10, -20) = (1 / (1 + e^-10), e^-10 / (1 + e^-10))
+    #   V = -(1 + 2 e^-10) / (1 + e^-10) = -1.0000454; y = -0.2 + 0.99 V = -1.1900449
+    # sample 1: terminated: y = r = -0.1; sample 2: Q' = -30 everywhere: y = -0.1 - 29.7 -> clamped to -20
+    # sample 3: a positive target (impossible for rewards <= 0) is clamped to 0
+    q = torch.tensor([[-1.0, -2.0], [-0.5, -0.5], [-30.0, -30.0], [0.0, 0.0]])
+    y = hacman.td_target(
+        torch.tensor([-0.2, -0.1, -0.1, 0.5]), torch.tensor([0.0, 1.0, 0.0, 1.0]), q, 0.99, 0.1
+    )
+    e = math.exp(-10)
+    torch.testing.assert_close(y, torch.tensor([-0.2 - 0.99 * (1 + 2 * e) / (1 + e), -0.1, -20.0, 0.0]))
+    # actor loss -sum_i softmax_i(Q1/T) Q1_i with fixed weights: gradient = -weights
+    q1 = torch.tensor([[-1.0, -2.0]], requires_grad=True)
+    loss, weights = hacman.hacman_actor_loss(q1, 0.1)
+    loss.backward()
+    torch.testing.assert_close(loss, torch.tensor((1 + 2 * e) / (1 + e)))
+    torch.testing.assert_close(q1.grad, -weights)
+    # target policy smoothing stays in the action box and within the noise clip of the target actor
+    a = torch.rand(64, 8, 3) * 2 - 1
+    smoothed = hacman.smoothed_target_motion(a, 0.2, 0.5)
+    assert smoothed.abs().max() <= 1.0 and (smoothed - a).abs().max() <= 0.5 + 1e-6
+
+
+# ----------------------------------------------------------------------------------- the boundary rule
+class InjectPhysicsError(gym.Wrapper):
+    """Makes the env's 4th step a diverged simulation, as the env reports one."""
+
+    def reset(self, **kwargs):
+        self.t = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.t += 1
+        if self.t == 4:
+            obs = {k: np.zeros_like(v) for k, v in obs.items()}
+            info = dict(info, physics_error="injected", is_success=False)
+            reward, terminated, truncated = -123.0, False, True
+        return obs, reward, terminated, truncated, info
+
+
+def test_buffer_never_stores_a_boundary_or_physics_error_transition():
+    """Driven through a real vector env (2 workers, NEXT_STEP autoreset): the transitions stored
+    are exactly the within-episode ones, linked observation to observation."""
+
+    def thunk(inject):
+        def make():
+            env = gym.make("PoseAlignCubePlanar-v0", num_points=N, camera_resolution=64)
+            return InjectPhysicsError(env) if inject else env
+
+        return make
+
+    envs = gym.vector.AsyncVectorEnv(
+        [thunk(True), thunk(False)], autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP
+    )
+    rb = hacman.ReplayBuffer(1000, N, 2, "cpu")
+    obs, _ = envs.reset(seed=3)
+    obs_ids = np.array([rb.add_obs(obs["points"][i], obs["goal_flow"][i]) for i in range(2)])
+    prev_done = np.zeros(2, bool)
+    rng = np.random.default_rng(0)
+    expected, saw_reset_step, saw_error, expected_terminated, truncated_stored = 0, 0, 0, 0, 0
+    for _ in range(30):
+        location, motion = rng.integers(0, N, 2), rng.uniform(-1, 1, (2, 3)).astype(np.float32)
+        next_obs, rewards, terminations, truncations, infos = envs.step(
+            {"location": location, "motion": motion}
+        )
+        for i in range(2):
+            if prev_done[i]:
+                assert rewards[i] == 0.0  # the NEXT_STEP reset step
+                saw_reset_step += 1
+            elif infos.get("_physics_error", np.zeros(2, bool))[i]:
+                saw_error += 1
+            else:
+                expected += 1
+                expected_terminated += int(terminations[i])
+                truncated_stored += int(truncations[i])
+        hacman.store_transitions(
+            rb, obs_ids, prev_done, next_obs, location, motion, rewards, terminations, infos
+        )
+        prev_done = terminations | truncations
+    envs.close()
+    assert saw_reset_step >= 2 and saw_error >= 2 and len(rb) == expected
+    # success is stored as terminated (no bootstrap); a 10-step truncation as not terminated (bootstrap)
+    assert rb.terminated[: rb.end].sum() == expected_terminated and truncated_stored >= 1
+    stored_rewards = rb.reward[: rb.end]
+    assert np.all(stored_rewards < 0.0)  # no reset step (reward 0) and no injected error (-123)
+    assert np.all(stored_rewards > -1.0)
+    # each stored observation is a real observation: no placeholder zeros from the diverged step
+    points, _ = rb.observations(np.arange(rb.obs_written))
+    assert points.abs().sum(dim=(1, 2)).min() > 0
+    # within an episode, a transition's next observation is the following transition's observation
+    nexts = set(rb.next_obs_id[: rb.end].tolist())
+    assert len(nexts) == rb.end  # every observation stored once
+
+
+# ----------------------------------------------------------------------------------- end to end
+@pytest.mark.parametrize("name", ["hacman", "hysac"])
+def test_trains_saves_resumes_reloads_and_evaluates(name, tmp_path, monkeypatch):
+    """A run with a checkpoint at step 160; a second run resumed from that checkpoint continues
+    with exactly the losses the uninterrupted run had; the saved model reloads and evaluates."""
+    agent = load_agent(name)
+    monkeypatch.chdir(tmp_path)
+    full = agent.train(small_args(agent, total_timesteps=240, checkpoint_every=160, save_model=True))
+    run_dir = Path(full["run_dir"])
+    assert (run_dir / f"{name}.cleanrl_model").is_file() and (run_dir / "checkpoint.pt").is_file()
+    losses = full["losses"]
+    assert len(losses) >= 20 and all(math.isfinite(r["qf_loss"]) for r in losses)
+    assert any("actor_loss" in r for r in losses)
+    checkpoint = tmp_path / "checkpoint_160.pt"
+    shutil.copy(run_dir / "checkpoint.pt", checkpoint)
+    resumed = agent.train(small_args(agent, total_timesteps=240, resume=str(checkpoint)))
+    at = torch.load(checkpoint, weights_only=False)["num_updates"]
+    after = [r for r in losses if r["update"] > at]
+    assert len(after) >= 5 and resumed["losses"] == after
+    evaluated = agent.train(
+        small_args(agent, load_model=str(run_dir / f"{name}.cleanrl_model"), eval_only=True)
+    )
+    ((_, results),) = evaluated["eval"]
+    assert list(results) == ["train"]  # the cube set has no unseen splits
+    assert len(results["train"]["success"]) == 2 and results["train"]["objects"] == ["cube", "cube"]
+    assert all(0.0 < d < 1.0 for d in results["train"]["distance"])
+
+
+@pytest.mark.parametrize("name", ["hacman", "hysac"])
+def test_same_seed_gives_identical_first_losses(name, tmp_path, monkeypatch):
+    agent = load_agent(name)
+    monkeypatch.chdir(tmp_path)
+    args = small_args(agent, total_timesteps=100, learning_starts=50, utd=0.2)
+    first, second = agent.train(args)["losses"], agent.train(args)["losses"]
+    assert len(first) >= 8 and first == second
+    other = agent.train(dataclasses.replace(args, seed=2))["losses"]
+    assert other[0]["qf_loss"] != first[0]["qf_loss"]
+
+
+@pytest.mark.parametrize("name", ["hacman", "hysac"])
+def test_help_lists_the_issue_fields_and_cpu_preset_overrides(name):
+    agent = load_agent(name)
+    fields = {f.name for f in dataclasses.fields(agent.Args)}
+    required = [
+        "exp_name",
+        "seed",
+        "torch_deterministic",
+        "cuda",
+        "track",
+        "wandb_project_name",
+        "wandb_entity",
+        "capture_video",
+        "env_id",
+        "total_timesteps",
+        "num_envs",
+        "buffer_size",
+        "gamma",
+        "tau",
+        "batch_size",
+        "learning_starts",
+        "policy_lr",
+        "q_lr",
+        "policy_frequency",
+        "target_network_frequency",
+        "utd",
+        "net",
+        "num_points",
+        "object_set",
+        "eval_every",
+        "eval_episodes",
+        "save_model",
+        "checkpoint_every",
+        "resume",
+        "load_model",
+        "eval_only",
+    ]
+    assert set(required) <= fields
+    paper = agent.parse_args([])
+    assert (
+        paper.policy_lr,
+        paper.batch_size,
+        paper.gamma,
+        paper.tau,
+        paper.buffer_size,
+        paper.utd,
+        paper.learning_starts,
+        paper.num_points,
+        paper.env_id,
+    ) == (1e-4, 64, 0.99, 0.005, 1_000_000, 2.0, 10_000, 400, "PoseAlign6D-v0")
+    cpu = agent.parse_args(["--preset", "cpu", "--utd", "1.0"])
+    assert cpu.net == "tiny" and cpu.num_points == 200 and cpu.utd == 1.0

@@ -1,0 +1,399 @@
+"""The diffusion and consistency agents' promises: agents/diff_hysac.py (Diff-HySAC),
+agents/con_hysac.py (Con-HySAC), agents/hybrid_diff_td3.py and agents/hybrid_con_td3.py.
+
+The agent files are single-file scripts, not a package: they are imported here by path. Every
+test runs on CPU; the end-to-end ones with the tiny network, 64 + 64 points and 64 x 64 cameras on
+the cube task. The math tests check each pitfall of REFERENCE.md section 3 on the policy modules.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import math
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import torch.distributions as D
+
+import nonprehensile_gym  # noqa: F401
+
+AGENTS = Path(__file__).resolve().parents[1] / "agents"
+
+
+def load_agent(name: str):
+    if f"agent_{name}" in sys.modules:
+        return sys.modules[f"agent_{name}"]
+    spec = importlib.util.spec_from_file_location(f"agent_{name}", AGENTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up here
+    spec.loader.exec_module(module)
+    return module
+
+
+diff_hysac, con_hysac = load_agent("diff_hysac"), load_agent("con_hysac")
+diff_td3, con_td3 = load_agent("hybrid_diff_td3"), load_agent("hybrid_con_td3")
+hysac = load_agent("hysac")
+NAMES = ["diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3"]
+N = 64
+F_DIM = 64  # the tiny backbone's feature width: the policy-module tests use the agents' own modules
+
+
+def small_args(agent, **overrides):
+    """The CPU test setting: tiny net, few points, a short run with little warm-up."""
+    kw = {
+        "env_id": "PoseAlignCubePlanar-v0",
+        "net": "tiny",
+        "num_points": N,
+        "camera_resolution": 64,
+        "total_timesteps": 160,
+        "learning_starts": 60,
+        "utd": 0.25,
+        "batch_size": 16,
+        "eval_every": 0,
+        "eval_episodes": 2,
+        "log_every": 5,
+        "torch_threads": 1,
+        "cuda": False,
+    }
+    kw.update(overrides)
+    return dataclasses.replace(agent.Args(), **kw)
+
+
+def diffusion(K=5, learn_std=True, seed=0):
+    """The motion chain of Diff-HySAC's own Actor (tiny preset); learn_std=False: the fixed-std ablation."""
+    torch.manual_seed(seed)
+    if learn_std:
+        return diff_hysac.Actor("tiny", N, K).motion
+    return diff_hysac.DiffusionMotion(F_DIM, diff_hysac.DIFFUSION_WIDTHS["tiny"], K, diff_hysac.Args.min_std,
+                                      learn_std=False)  # fmt: skip
+
+
+def consistency(steps=2, seed=0):
+    """The consistency sampler of Con-HySAC's own Actor (tiny preset)."""
+    torch.manual_seed(seed)
+    return con_hysac.Actor("tiny", N, steps).motion
+
+
+def gaussian_part(chain_log_prob, motion):
+    """The chain log-likelihood without its tanh correction: the sum of the steps' Gaussian terms."""
+    return chain_log_prob + torch.log(1 - motion**2 + 1e-6).sum(-1)
+
+
+def steps_log_density(trace):
+    """sum_k log N(a^(k-1); mu_k, sigma_k^2) at the reparameterised sample a^(k-1) = mu_k + sigma_k z_k,
+    i.e. sum_k -z_k^2 / 2 - log sigma_k - log(2 pi) / 2, from a chain's recorded z and std."""
+    return sum(
+        (-0.5 * z**2 - std.log() - 0.5 * math.log(2 * math.pi)).sum(-1)
+        for z, std in zip(trace["z"], trace["std"])
+    )
+
+
+# ----------------------------------------------------------------------------------- the VP schedule
+@pytest.mark.parametrize("agent", [diff_hysac, diff_td3], ids=["diff_hysac", "hybrid_diff_td3"])
+@pytest.mark.parametrize("K", [2, 5, 10])
+def test_vp_schedule_turns_the_action_into_noise_for_any_k(agent, K):
+    """alpha_bar_K < 0.01: a^K ~ N(0, I) is the right start (the linear DDPM 1e-4..2e-2 schedule
+    would leave alpha_bar_5 = 0.95); alpha_bar_K = exp(-(b_min + b_max) / 2) whatever K."""
+    s = agent.vp_schedule(K)
+    assert s["alpha_bars"][-1] < 0.01
+    assert math.isclose(s["alpha_bars"][-1].item(), math.exp(-5.05), rel_tol=1e-4)
+    assert torch.all(s["alpha_bars"][1:] < s["alpha_bars"][:-1])  # monotone: every step denoises
+    # the posterior coefficients: the last step (k = 1) returns the predicted clean action itself
+    assert math.isclose(s["coef_x0"][0].item(), 1.0, rel_tol=1e-5) and abs(s["coef_xk"][0].item()) < 1e-6
+    assert s["posterior_var"][0].item() < 1e-7  # zero posterior variance at k = 1: hence the floor
+    linear_alpha_bar_5 = float(np.prod(1 - np.linspace(1e-4, 2e-2, 5)))
+    assert linear_alpha_bar_5 > 0.9
+
+
+def test_chain_step_mean_is_ddpms_posterior_mean():
+    """mu_k = coef_x0 a0_hat + coef_xk a^k (DDPM Eq. 7 with Eq. 15) equals DDPM's Eq. 11,
+    1/sqrt(alpha_k) (a^k - beta_k / sqrt(1 - alpha_bar_k) eps), wherever a0_hat is not clipped."""
+    m = diffusion(K=5)
+    s = diff_hysac.vp_schedule(5)
+    alpha_bars_prev = torch.cat([torch.ones(1), s["alpha_bars"][:-1]])
+    alphas = s["alpha_bars"] / alpha_bars_prev
+    cond = m.cond(torch.randn(256, F_DIM))
+    checked = 0
+    for k in range(1, 6):
+        x = torch.randn(256, 3) * 0.3
+        eps, _ = m.network(x, k, cond)
+        mean, _ = m.step_distribution(x, k, cond)
+        i = k - 1
+        x0 = (x - (1 - s["alpha_bars"][i]).sqrt() * eps) / s["alpha_bars"][i].sqrt()
+        unclipped = x0.abs() < diff_hysac.X0_CLIP
+        eq11 = (x - (1 - alphas[i]) / (1 - s["alpha_bars"][i]).sqrt() * eps) / alphas[i].sqrt()
+        torch.testing.assert_close(mean[unclipped], eq11[unclipped], rtol=1e-4, atol=1e-5)
+        checked += int(unclipped.sum())
+    assert checked > 500
+
+
+# ----------------------------------------------------------------------------------- the chain log-likelihood
+@pytest.mark.parametrize("kind", ["diffusion", "consistency"])
+def test_chain_log_prob_is_the_sum_of_the_steps_gaussians_plus_the_tanh_correction(kind):
+    """log pi(path) = sum_k log N(a^(k-1); mu_k, sigma_k^2) - log|d tanh(a^0) / d a^0|, each term
+    computed here by torch.distributions from the recorded path."""
+    m = diffusion(K=5) if kind == "diffusion" else consistency(steps=2)
+    feature = torch.randn(7, 5, F_DIM)
+    torch.manual_seed(1)
+    motion, log_prob, trace = m.chain(feature, trace=True)
+    steps = 5 if kind == "diffusion" else 2
+    assert len(trace["mean"]) == steps and motion.shape == (7, 5, 3) and log_prob.shape == (7, 5)
+    # each step's sample: the next step's input (diffusion) or the step's output (consistency)
+    outputs = (
+        trace["x"][1:]
+        if kind == "diffusion"
+        else [m + s * z for m, s, z in zip(trace["mean"], trace["std"], trace["z"])]
+    )
+    expected = sum(
+        D.Normal(mean, std).log_prob(out).sum(-1)
+        for mean, std, out in zip(trace["mean"], trace["std"], outputs)
+    )
+    pre_tanh = outputs[-1]
+    torch.testing.assert_close(motion, torch.tanh(pre_tanh))
+    expected = expected - D.TanhTransform().log_abs_det_jacobian(pre_tanh, torch.tanh(pre_tanh)).sum(-1)
+    # CleanRL's log(1 - tanh^2 + 1e-6) differs from the exact Jacobian by the 1e-6 only
+    torch.testing.assert_close(log_prob, expected, rtol=1e-4, atol=5e-4)
+    # the Jacobian term matters: it is not negligible beside the Gaussian sum
+    assert (log_prob - gaussian_part(log_prob, motion)).abs().max() > 1e-2
+    # the agents' estimator is the per-step average (the target entropy -|A| keeps its meaning)
+    module = diff_hysac if kind == "diffusion" else con_hysac
+    torch.manual_seed(1)
+    _, per_step = module.sample_motion(m, feature)
+    torch.testing.assert_close(per_step, log_prob / steps)
+
+
+def test_one_step_consistency_log_prob_is_a_tanh_gaussians():
+    """With one step, Con-HySAC's motion policy is a tanh-Gaussian around f_theta(80 z, 80): its
+    log-prob equals HySAC's tanh_gaussian_log_prob (with the same Jacobian convention)."""
+    m = consistency(steps=1)
+    torch.manual_seed(2)
+    _, log_prob, trace = m.chain(torch.randn(4, 9, F_DIM), trace=True)
+    (mean,), (std,), (z,) = trace["mean"], trace["std"], trace["z"]
+    torch.testing.assert_close(log_prob, hysac.tanh_gaussian_log_prob(mean + std * z, mean, std.log()))
+
+
+@pytest.mark.parametrize("kind", ["diffusion", "consistency"])
+def test_chain_log_prob_has_a_gradient_because_the_std_is_learned(kind):
+    """The learned std makes the entropy term move the policy: its Gaussian part has a gradient.
+    With a FIXED per-step std (the DDPM posterior std, floored) and reparameterised sampling each
+    step's log N(a^(k-1); mu, sigma^2) = -z^2/2 - log sigma - const at the sample, whatever the
+    weights: the entropy gives the chain no gradient at all (only the tanh Jacobian remains, which
+    merely pulls a^0 towards 0), and an auto-tuned temperature would drift. Hence the learned std."""
+    m = diffusion(K=5) if kind == "diffusion" else consistency(steps=2)
+    feature = torch.randn(6, 8, F_DIM)
+    motion, log_prob, trace = m.chain(feature, trace=True)
+    params = list(m.parameters())
+    grads = torch.autograd.grad(log_prob.sum(), params, allow_unused=True, retain_graph=True)
+    assert sum(float(g.abs().sum()) for g in grads if g is not None) > 1e-3
+    grads = torch.autograd.grad(steps_log_density(trace).sum(), params, allow_unused=True)
+    assert sum(float(g.abs().sum()) for g in grads if g is not None) > 1e-3  # through the learned std
+    if kind == "diffusion":
+        fixed = diffusion(K=5, learn_std=False)
+        motion, _, trace = fixed.chain(feature, trace=True)
+        density = steps_log_density(trace)
+        # no path from the weights to the steps' log-densities at all
+        assert not density.requires_grad
+        # ... while the same chain's motion does depend on the weights (the Q term has its gradient)
+        grads = torch.autograd.grad(motion.sum(), list(fixed.parameters()), allow_unused=True)
+        assert sum(float(g.abs().sum()) for g in grads if g is not None) > 1e-3
+
+
+@pytest.mark.parametrize("kind", ["diffusion", "fixed", "consistency"])
+def test_every_std_that_enters_a_log_prob_is_floored(kind):
+    """The last DDPM step has zero posterior variance: without a floor its log-density diverges.
+    Driven to its extremes (raw log-std -1e4 and +1e4) every std stays in [min_std, 1]."""
+    m = consistency(steps=2) if kind == "consistency" else diffusion(K=5, learn_std=kind == "diffusion")
+    feature = torch.randn(5, 6, F_DIM)
+    for raw in (-1e4, 1e4, None):
+        if raw is not None:
+            with torch.no_grad():
+                m.out.weight[3:] = 0.0
+                m.out.bias[3:] = raw
+        _, log_prob, trace = m.chain(feature, trace=True)
+        stds = torch.stack(trace["std"])
+        floor = m.min_std
+        assert floor == (con_hysac.Args.min_std if kind == "consistency" else diff_hysac.Args.min_std) > 0
+        assert stds.min() >= floor * (1 - 1e-6) and stds.max() <= 1.0 + 1e-6
+        assert torch.isfinite(log_prob).all()
+        if raw == -1e4:
+            torch.testing.assert_close(stds.min(), torch.tensor(floor))
+
+
+def test_noise_free_chain_is_deterministic_and_sampled_chain_is_not():
+    for m in (diffusion(), consistency()):
+        feature = torch.randn(3, 4, F_DIM)
+        a1, a2 = m.chain(feature, deterministic=True)[0], m.chain(feature, deterministic=True)[0]
+        assert torch.equal(a1, a2)
+        assert not torch.equal(m.chain(feature)[0], m.chain(feature)[0])
+
+
+# ----------------------------------------------------------------------------------- the consistency map
+@pytest.mark.parametrize("agent", [con_hysac, con_td3], ids=["con_hysac", "hybrid_con_td3"])
+def test_consistency_map_is_the_identity_at_sigma_min(agent):
+    """f(x, sigma_min) = x exactly (c_skip = 1, c_out = 0: the boundary condition of a consistency
+    model), whatever the weights; at sigma_max the output is almost all network (c_skip ~ 4e-5)."""
+    torch.manual_seed(0)
+    m = agent.Actor("tiny", N, 2).motion
+    x = torch.randn(10, 3) * 2
+    cond = m.cond(torch.randn(10, F_DIM))
+    out = m.consistency_map(x, agent.SIGMA_MIN, cond)
+    f = out[0] if isinstance(out, tuple) else out
+    torch.testing.assert_close(f, x, rtol=0, atol=1e-7)
+    c_skip, c_out, c_in = agent.consistency_coefficients(agent.SIGMA_MAX)
+    assert c_skip < 1e-4 and math.isclose(c_out, 0.5 * (80 - 0.002) / math.hypot(80, 0.5))
+    assert math.isclose(c_in, 1 / math.hypot(80, 0.5))
+    # Karras' rho = 7 levels: one step starts at sigma_max; two steps re-noise at 2.5
+    assert agent.karras_sigmas(1) == [80.0]
+    s2 = agent.karras_sigmas(2)
+    assert s2[0] == pytest.approx(80.0) and 2.4 < s2[1] < 2.6
+
+
+def test_two_step_consistency_sampler_renoises_with_sqrt_tau2_minus_sigma_min2():
+    """The second step's input is the first output plus N(0, tau^2 - sigma_min^2) noise."""
+    m = consistency(steps=2)
+    feature = torch.randn(20000, F_DIM)
+    with torch.no_grad():
+        _, _, trace = m.chain(feature, trace=True)
+    first = trace["mean"][0] + trace["std"][0] * trace["z"][0]
+    tau = con_hysac.karras_sigmas(2)[1]
+    noise = trace["x"][1] - first
+    assert noise.std().item() == pytest.approx(math.sqrt(tau**2 - 0.002**2), rel=0.02)
+    assert trace["x"][0].std().item() == pytest.approx(80.0, rel=0.02)  # x = sigma_max z at the start
+
+
+# ----------------------------------------------------------------------------------- the actor losses
+@pytest.mark.parametrize("name", NAMES)
+def test_actor_loss_reaches_every_step_of_the_chain(name):
+    """Gradients flow through the whole chain: a function of the final motion (a stand-in for -Q)
+    reaches every step's network input (the step embedding, one per step) and the backbone."""
+    agent = load_agent(name)
+    torch.manual_seed(0)
+    actor = agent.Actor("tiny", N)
+    embeddings = []
+
+    def keep(module, inputs, output):
+        output.retain_grad()
+        embeddings.append(output)
+
+    actor.motion.time_mlp.register_forward_hook(keep)
+    points = torch.rand(2, 2 * N, 3) * 0.3 + torch.tensor([0.35, -0.15, 0.06])
+    flow = torch.zeros_like(points)
+    flow[:, :N] = 0.05
+    if name.endswith("hysac"):
+        _, feature = actor(points, flow)
+        motion, _ = agent.sample_motion(actor.motion, feature)
+    else:
+        motion = actor(points, flow)
+    assert motion.shape == (2, N, 3) and motion.abs().max() <= 1.0
+    (-motion[..., 0].sum()).backward()  # a stand-in for -Q: any function of the final motion
+    m = actor.motion
+    for p in (
+        m.cond.weight,
+        m.inp_x.weight,
+        m.inp_t.weight,
+        m.time_mlp[1].weight,
+        actor.backbone.seg[0].weight,
+    ):
+        assert p.grad is not None and p.grad.abs().sum() > 0
+    steps = m.K if "diff" in name else m.steps
+    assert len(embeddings) == steps and all(e.grad.abs().sum() > 0 for e in embeddings)
+
+
+def test_diff_hysac_objective_is_hysacs_with_the_chain_estimator():
+    """The closed-form critic target and actor loss are HySAC's, term by term, once log pi_m is the
+    chain's per-step log-likelihood (paper section 2.2): checked on random inputs."""
+    torch.manual_seed(0)
+    logits, q, lp = torch.randn(3, 6), -torch.rand(3, 6), torch.randn(3, 6)
+    r, d = -torch.rand(3), torch.tensor([0.0, 1.0, 0.0])
+    for agent in (diff_hysac, con_hysac):
+        torch.testing.assert_close(
+            agent.soft_target(r, d, logits, q, lp, 0.1, 0.2, 0.99),
+            hysac.soft_target(r, d, logits, q, lp, 0.1, 0.2, 0.99),
+        )
+        torch.testing.assert_close(
+            agent.hysac_actor_loss(logits, q, lp, 0.1, 0.2)[0],
+            hysac.hysac_actor_loss(logits, q, lp, 0.1, 0.2)[0],
+        )
+
+
+# ----------------------------------------------------------------------------------- end to end
+@pytest.mark.parametrize("name", NAMES)
+def test_trains_saves_resumes_reloads_and_evaluates(name, tmp_path, monkeypatch):
+    """A run with a checkpoint at step 100; a second run resumed from that checkpoint continues
+    with exactly the losses the uninterrupted run had; the saved model reloads and evaluates."""
+    agent = load_agent(name)
+    monkeypatch.chdir(tmp_path)
+    full = agent.train(small_args(agent, checkpoint_every=100, save_model=True))
+    run_dir = Path(full["run_dir"])
+    assert (run_dir / f"{name}.cleanrl_model").is_file() and (run_dir / "checkpoint.pt").is_file()
+    losses = full["losses"]
+    assert len(losses) >= 20 and all(math.isfinite(r["qf_loss"]) for r in losses)
+    actor_records = [r for r in losses if "actor_loss" in r]
+    assert actor_records and all(math.isfinite(r["actor_loss"]) for r in actor_records)
+    assert all(r["actor_grad_norm"] > 0 for r in actor_records)  # the chain's gradient, clipped
+    if name.endswith("hysac"):
+        assert all(math.isfinite(r["motion_entropy"]) for r in actor_records)
+        assert actor_records[-1]["alpha_m"] != actor_records[0]["alpha_m"]  # auto-tuned
+    checkpoint = tmp_path / "checkpoint_100.pt"
+    shutil.copy(run_dir / "checkpoint.pt", checkpoint)
+    resumed = agent.train(small_args(agent, resume=str(checkpoint)))
+    at = torch.load(checkpoint, weights_only=False)["num_updates"]
+    after = [r for r in losses if r["update"] > at]
+    assert len(after) >= 5 and resumed["losses"] == after
+    evaluated = agent.train(
+        small_args(agent, load_model=str(run_dir / f"{name}.cleanrl_model"), eval_only=True)
+    )
+    ((_, results),) = evaluated["eval"]
+    assert list(results) == ["train"]  # the cube set has no unseen splits
+    assert len(results["train"]["success"]) == 2 and results["train"]["objects"] == ["cube", "cube"]
+    assert all(0.0 < d < 1.0 for d in results["train"]["distance"])
+    # the evaluation is deterministic (most probable location, noise-free chain): the same episodes
+    again = agent.train(small_args(agent, load_model=str(run_dir / f"{name}.cleanrl_model"), eval_only=True))
+    assert again["eval"][0][1]["train"]["distance"] == results["train"]["distance"]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_same_seed_gives_identical_first_losses(name, tmp_path, monkeypatch):
+    agent = load_agent(name)
+    monkeypatch.chdir(tmp_path)
+    args = small_args(agent, total_timesteps=100, learning_starts=50, utd=0.2)
+    first, second = agent.train(args)["losses"], agent.train(args)["losses"]
+    assert len(first) >= 8 and first == second
+    other = agent.train(dataclasses.replace(args, seed=2))["losses"]
+    assert other[0]["qf_loss"] != first[0]["qf_loss"]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_args_follow_part_one_and_the_cpu_preset(name):
+    """The same Args as the part-1 sibling (plus the policy's own), the paper defaults, the CPU preset."""
+    agent = load_agent(name)
+    sibling = hysac if name.endswith("hysac") else load_agent("hacman")
+    fields = {f.name for f in dataclasses.fields(agent.Args)}
+    sibling_fields = {f.name for f in dataclasses.fields(sibling.Args)}
+    steps = "diffusion_steps" if "diff" in name else "consistency_steps"
+    assert sibling_fields <= fields and {steps, "actor_grad_clip"} <= fields
+    assert agent.PRESETS == sibling.PRESETS
+    paper = agent.parse_args([])
+    assert (
+        paper.policy_lr,
+        paper.batch_size,
+        paper.utd,
+        paper.learning_starts,
+        paper.num_points,
+        paper.env_id,
+    ) == (
+        1e-4,
+        64,
+        2.0,
+        10_000,
+        400,
+        "PoseAlign6D-v0",
+    )
+    assert getattr(paper, steps) == (5 if "diff" in name else 2)
+    cpu = agent.parse_args(["--preset", "cpu", f"--{steps.replace('_', '-')}", "1"])
+    assert cpu.net == "tiny" and cpu.num_points == 200 and getattr(cpu, steps) == 1
