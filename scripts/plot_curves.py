@@ -3,7 +3,7 @@
 Every run folder ``runs/{env_id}__{exp_name}__{seed}__{time}`` is one seed of one agent; the
 curves are the mean over seeds with a band of one standard deviation (min-max with 2 seeds),
 on a common grid of env steps (each run's last value is carried to the right only up to its
-own last step). Reference levels: the scripted planar pusher (0.87 on cube-planar, 0.39 on
+own last step). Reference levels: the scripted planar pusher (0.81 on cube-planar, 0.40 on
 planar with all objects; README) and a uniformly random policy (measured by
 ``benchmarks/learning.py --random-baseline``, or given with --random).
 
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-SCRIPTED = {"PoseAlignCubePlanar-v0": 0.87, "PoseAlignPlanar-v0": 0.39, "PoseAlign6D-v0": 0.10}
+SCRIPTED = {"PoseAlignCubePlanar-v0": 0.81, "PoseAlignPlanar-v0": 0.40, "PoseAlign6D-v0": 0.12}  # README, package 0.2.0
 """The scripted pusher's success (README, benchmarks/scripted_baseline.py --episodes 100)."""
 
 
