@@ -6,7 +6,10 @@ command that imports it when it is not on the search path.
 
 from __future__ import annotations
 
+import dataclasses
+import importlib.util
 import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -60,3 +63,45 @@ def gl_available():
     except Exception as e:  # any backend failure means: no rendering here
         pytest.skip(f"no OpenGL for MuJoCo's renderer (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {e}")
     return True
+
+
+AGENTS = Path(__file__).resolve().parents[1] / "agents"
+"""The single-file agents (scripts, not a package): tests load them by path."""
+
+
+def load_agent(name: str):
+    """The module of ``agents/<name>.py``, loaded once per process."""
+    if f"agent_{name}" in sys.modules:
+        return sys.modules[f"agent_{name}"]
+    spec = importlib.util.spec_from_file_location(f"agent_{name}", AGENTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up here
+    spec.loader.exec_module(module)
+    return module
+
+
+AGENT_TEST_POINTS = 64
+"""Object points (and background points) of the agents' CPU test setting."""
+
+
+def small_args(agent, **overrides):
+    """The CPU test setting of a hybrid agent: tiny net, few points, a short run with little
+    warm-up."""
+    kw = {
+        "env_id": "PoseAlignCubePlanar-v0",
+        "net": "tiny",
+        "num_points": AGENT_TEST_POINTS,
+        "camera_resolution": 64,
+        "total_timesteps": 160,
+        "learning_starts": 60,
+        "utd": 0.25,
+        "batch_size": 16,
+        "eval_every": 0,
+        "eval_episodes": 2,
+        "log_every": 5,
+        "torch_threads": 1,
+        "cuda": False,
+    }
+    kw.update(overrides)
+    return dataclasses.replace(agent.Args(), **kw)
+

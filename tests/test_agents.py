@@ -7,10 +7,8 @@ test runs on CPU with the tiny network, 64 + 64 points and 64 x 64 cameras on th
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import math
 import shutil
-import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -20,43 +18,14 @@ import torch
 import torch.distributions as D
 
 import nonprehensile_gym  # noqa: F401
+from conftest import AGENT_TEST_POINTS, load_agent, small_args
 
-AGENTS = Path(__file__).resolve().parents[1] / "agents"
-
-
-def load_agent(name: str):
-    if f"agent_{name}" in sys.modules:
-        return sys.modules[f"agent_{name}"]
-    spec = importlib.util.spec_from_file_location(f"agent_{name}", AGENTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up here
-    spec.loader.exec_module(module)
-    return module
 
 
 hacman, hysac = load_agent("hacman"), load_agent("hysac")
-N = 64
+N = AGENT_TEST_POINTS  # the test setting of conftest.small_args
 
 
-def small_args(agent, **overrides):
-    """The CPU test setting: tiny net, few points, a short run with little warm-up."""
-    kw = {
-        "env_id": "PoseAlignCubePlanar-v0",
-        "net": "tiny",
-        "num_points": N,
-        "camera_resolution": 64,
-        "total_timesteps": 160,
-        "learning_starts": 60,
-        "utd": 0.25,
-        "batch_size": 16,
-        "eval_every": 0,
-        "eval_episodes": 2,
-        "log_every": 5,
-        "torch_threads": 1,
-        "cuda": False,
-    }
-    kw.update(overrides)
-    return dataclasses.replace(agent.Args(), **kw)
 
 
 # ----------------------------------------------------------------------------------- the network

@@ -9,10 +9,8 @@ the cube task. The math tests check each pitfall of REFERENCE.md section 3 on th
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import math
 import shutil
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,47 +19,18 @@ import torch
 import torch.distributions as D
 
 import nonprehensile_gym  # noqa: F401
+from conftest import AGENT_TEST_POINTS, load_agent, small_args
 
-AGENTS = Path(__file__).resolve().parents[1] / "agents"
-
-
-def load_agent(name: str):
-    if f"agent_{name}" in sys.modules:
-        return sys.modules[f"agent_{name}"]
-    spec = importlib.util.spec_from_file_location(f"agent_{name}", AGENTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up here
-    spec.loader.exec_module(module)
-    return module
 
 
 diff_hysac, con_hysac = load_agent("diff_hysac"), load_agent("con_hysac")
 diff_td3, con_td3 = load_agent("hybrid_diff_td3"), load_agent("hybrid_con_td3")
 hysac = load_agent("hysac")
 NAMES = ["diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3"]
-N = 64
+N = AGENT_TEST_POINTS  # the test setting of conftest.small_args
 F_DIM = 64  # the tiny backbone's feature width: the policy-module tests use the agents' own modules
 
 
-def small_args(agent, **overrides):
-    """The CPU test setting: tiny net, few points, a short run with little warm-up."""
-    kw = {
-        "env_id": "PoseAlignCubePlanar-v0",
-        "net": "tiny",
-        "num_points": N,
-        "camera_resolution": 64,
-        "total_timesteps": 160,
-        "learning_starts": 60,
-        "utd": 0.25,
-        "batch_size": 16,
-        "eval_every": 0,
-        "eval_episodes": 2,
-        "log_every": 5,
-        "torch_threads": 1,
-        "cuda": False,
-    }
-    kw.update(overrides)
-    return dataclasses.replace(agent.Args(), **kw)
 
 
 def diffusion(K=5, learn_std=True, seed=0):
