@@ -105,3 +105,34 @@ def small_args(agent, **overrides):
     kw.update(overrides)
     return dataclasses.replace(agent.Args(), **kw)
 
+
+def train_resume_reload(agent, name: str, tmp_path: Path, checkpoint_every: int, **overrides) -> tuple[dict, dict]:
+    """The end-to-end promise of every hybrid agent, in ``tmp_path``: a run with a checkpoint
+    at ``checkpoint_every`` steps; a second run resumed from that checkpoint continues with
+    exactly the losses the uninterrupted run had; the saved model reloads and evaluates on
+    the cube set (train split only). Returns (the full run's result, the evaluation's
+    results per split)."""
+    import math
+    import shutil
+
+    import torch
+
+    full = agent.train(small_args(agent, checkpoint_every=checkpoint_every, save_model=True, **overrides))
+    run_dir = Path(full["run_dir"])
+    model = run_dir / f"{name}.cleanrl_model"
+    assert model.is_file() and (run_dir / "checkpoint.pt").is_file()
+    losses = full["losses"]
+    assert len(losses) >= 20 and all(math.isfinite(r["qf_loss"]) for r in losses)
+    checkpoint = tmp_path / f"checkpoint_{checkpoint_every}.pt"
+    shutil.copy(run_dir / "checkpoint.pt", checkpoint)
+    resumed = agent.train(small_args(agent, resume=str(checkpoint), **overrides))
+    at = torch.load(checkpoint, weights_only=False)["num_updates"]
+    after = [r for r in losses if r["update"] > at]
+    assert len(after) >= 5 and resumed["losses"] == after
+    evaluated = agent.train(small_args(agent, load_model=str(model), eval_only=True))
+    ((_, results),) = evaluated["eval"]
+    assert list(results) == ["train"]  # the cube set has no unseen splits
+    assert len(results["train"]["success"]) == 2 and results["train"]["objects"] == ["cube", "cube"]
+    assert all(0.0 < d < 1.0 for d in results["train"]["distance"])
+    return full, results
+

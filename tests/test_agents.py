@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import shutil
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -18,7 +16,7 @@ import torch
 import torch.distributions as D
 
 import nonprehensile_gym  # noqa: F401
-from conftest import AGENT_TEST_POINTS, load_agent, small_args
+from conftest import AGENT_TEST_POINTS, load_agent, small_args, train_resume_reload
 
 
 
@@ -253,25 +251,8 @@ def test_trains_saves_resumes_reloads_and_evaluates(name, tmp_path, monkeypatch)
     with exactly the losses the uninterrupted run had; the saved model reloads and evaluates."""
     agent = load_agent(name)
     monkeypatch.chdir(tmp_path)
-    full = agent.train(small_args(agent, total_timesteps=240, checkpoint_every=160, save_model=True))
-    run_dir = Path(full["run_dir"])
-    assert (run_dir / f"{name}.cleanrl_model").is_file() and (run_dir / "checkpoint.pt").is_file()
-    losses = full["losses"]
-    assert len(losses) >= 20 and all(math.isfinite(r["qf_loss"]) for r in losses)
-    assert any("actor_loss" in r for r in losses)
-    checkpoint = tmp_path / "checkpoint_160.pt"
-    shutil.copy(run_dir / "checkpoint.pt", checkpoint)
-    resumed = agent.train(small_args(agent, total_timesteps=240, resume=str(checkpoint)))
-    at = torch.load(checkpoint, weights_only=False)["num_updates"]
-    after = [r for r in losses if r["update"] > at]
-    assert len(after) >= 5 and resumed["losses"] == after
-    evaluated = agent.train(
-        small_args(agent, load_model=str(run_dir / f"{name}.cleanrl_model"), eval_only=True)
-    )
-    ((_, results),) = evaluated["eval"]
-    assert list(results) == ["train"]  # the cube set has no unseen splits
-    assert len(results["train"]["success"]) == 2 and results["train"]["objects"] == ["cube", "cube"]
-    assert all(0.0 < d < 1.0 for d in results["train"]["distance"])
+    full, _ = train_resume_reload(agent, name, tmp_path, checkpoint_every=160, total_timesteps=240)
+    assert any("actor_loss" in r for r in full["losses"])
 
 
 @pytest.mark.parametrize("name", ["hacman", "hysac"])

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +18,7 @@ import torch
 import torch.distributions as D
 
 import nonprehensile_gym  # noqa: F401
-from conftest import AGENT_TEST_POINTS, load_agent, small_args
+from conftest import AGENT_TEST_POINTS, load_agent, small_args, train_resume_reload
 
 
 
@@ -297,30 +296,14 @@ def test_trains_saves_resumes_reloads_and_evaluates(name, tmp_path, monkeypatch)
     with exactly the losses the uninterrupted run had; the saved model reloads and evaluates."""
     agent = load_agent(name)
     monkeypatch.chdir(tmp_path)
-    full = agent.train(small_args(agent, checkpoint_every=100, save_model=True))
+    full, results = train_resume_reload(agent, name, tmp_path, checkpoint_every=100)
     run_dir = Path(full["run_dir"])
-    assert (run_dir / f"{name}.cleanrl_model").is_file() and (run_dir / "checkpoint.pt").is_file()
-    losses = full["losses"]
-    assert len(losses) >= 20 and all(math.isfinite(r["qf_loss"]) for r in losses)
-    actor_records = [r for r in losses if "actor_loss" in r]
+    actor_records = [r for r in full["losses"] if "actor_loss" in r]
     assert actor_records and all(math.isfinite(r["actor_loss"]) for r in actor_records)
     assert all(r["actor_grad_norm"] > 0 for r in actor_records)  # the chain's gradient, clipped
     if name.endswith("hysac"):
         assert all(math.isfinite(r["motion_entropy"]) for r in actor_records)
         assert actor_records[-1]["alpha_m"] != actor_records[0]["alpha_m"]  # auto-tuned
-    checkpoint = tmp_path / "checkpoint_100.pt"
-    shutil.copy(run_dir / "checkpoint.pt", checkpoint)
-    resumed = agent.train(small_args(agent, resume=str(checkpoint)))
-    at = torch.load(checkpoint, weights_only=False)["num_updates"]
-    after = [r for r in losses if r["update"] > at]
-    assert len(after) >= 5 and resumed["losses"] == after
-    evaluated = agent.train(
-        small_args(agent, load_model=str(run_dir / f"{name}.cleanrl_model"), eval_only=True)
-    )
-    ((_, results),) = evaluated["eval"]
-    assert list(results) == ["train"]  # the cube set has no unseen splits
-    assert len(results["train"]["success"]) == 2 and results["train"]["objects"] == ["cube", "cube"]
-    assert all(0.0 < d < 1.0 for d in results["train"]["distance"])
     # the evaluation is deterministic (most probable location, noise-free chain): the same episodes
     again = agent.train(small_args(agent, load_model=str(run_dir / f"{name}.cleanrl_model"), eval_only=True))
     assert again["eval"][0][1]["train"]["distance"] == results["train"]["distance"]
