@@ -55,9 +55,9 @@ from collections import defaultdict
 import numpy as np
 
 from nonprehensile_gym.arena import BIN_CENTER
-from nonprehensile_gym.geometry import rotation_angle, up_in_object
-from nonprehensile_gym.objects import load_object_set
 from nonprehensile_gym.config import TaskConfig
+from nonprehensile_gym.geometry import rotation_angle, tilt_angle
+from nonprehensile_gym.objects import load_object_set
 from nonprehensile_gym.primitive import FrameHook
 from nonprehensile_gym.task import PoseAlignTask
 
@@ -129,7 +129,7 @@ def classify(before: tuple[np.ndarray, np.ndarray], after: tuple[np.ndarray, np.
     """``raise`` / ``topple`` / ``roll`` / ``slide`` / ``none`` (see the module docstring)
     from (position (3,), quaternion (4,)) before and after a poke."""
     (p0, q0), (p1, q1) = before, after
-    tilt = float(np.arccos(np.clip(np.dot(up_in_object(q0), up_in_object(q1)), -1.0, 1.0)))
+    tilt = tilt_angle(q0, q1)
     dz = p1[2] - p0[2]
     if tilt > FACE_ANGLE:
         return "raise" if dz > HEIGHT_CHANGE else "topple" if dz < -HEIGHT_CHANGE else "roll"

@@ -110,7 +110,8 @@ def _env(spec: EpisodeSpec, camera_resolution: int, num_points: int):
 
 def run_episode(job: tuple) -> EpisodeRecord:
     """Run the planner on one episode (in a worker: each worker keeps its own envs)."""
-    from nonprehensile_gym.policies import FACE_CHANGE_ANGLE, OracleSearchPolicy, tilt_angle
+    from nonprehensile_gym.geometry import tilt_angle
+    from nonprehensile_gym.policies import FACE_CHANGE_ANGLE, OracleSearchPolicy
 
     spec, planner_kwargs, camera_resolution, num_points = job
     env = _env(spec, camera_resolution, num_points)

@@ -12,12 +12,17 @@ import mujoco
 import numpy as np
 
 
-def pose_matrix(position, quaternion) -> np.ndarray:
-    """(4, 4) homogeneous transform from a position (3,) m and a quaternion (w, x, y, z)."""
+def rotation_matrix(quaternion) -> np.ndarray:
+    """(3, 3) rotation matrix of a quaternion (w, x, y, z)."""
     mat = np.empty(9)
     mujoco.mju_quat2Mat(mat, np.asarray(quaternion, dtype=np.float64))
+    return mat.reshape(3, 3)
+
+
+def pose_matrix(position, quaternion) -> np.ndarray:
+    """(4, 4) homogeneous transform from a position (3,) m and a quaternion (w, x, y, z)."""
     out = np.eye(4)
-    out[:3, :3] = mat.reshape(3, 3)
+    out[:3, :3] = rotation_matrix(quaternion)
     out[:3, 3] = position
     return out
 
@@ -31,6 +36,18 @@ def quat_multiply(a, b) -> np.ndarray:
     """(4,) Hamilton product a * b (rotate by b, then by a)."""
     out = np.empty(4)
     mujoco.mju_mulQuat(out, np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))
+    return out
+
+
+def quat_conjugate(q) -> np.ndarray:
+    """(4,) the inverse rotation of a unit quaternion."""
+    return np.asarray(q, dtype=np.float64) * (1.0, -1.0, -1.0, -1.0)
+
+
+def rotate_vector(quaternion, vector) -> np.ndarray:
+    """(3,) ``vector`` rotated by ``quaternion``."""
+    out = np.empty(3)
+    mujoco.mju_rotVecQuat(out, np.asarray(vector, dtype=np.float64), np.asarray(quaternion, dtype=np.float64))
     return out
 
 
@@ -62,12 +79,17 @@ def up_in_object(quat: np.ndarray) -> np.ndarray:
     return np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1)
 
 
+def tilt_angle(quaternion_a, quaternion_b) -> float:
+    """Angle between the up-vectors (object frame) of two orientations, rad in [0, pi]: how
+    far apart their resting faces are, ignoring yaw."""
+    cos = float(np.dot(up_in_object(quaternion_a), up_in_object(quaternion_b)))
+    return float(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
 def canonical_yaw(quat: np.ndarray) -> np.ndarray:
     """Rotate ``quat`` about world z so that the object's x axis (or y, if x is nearly
     vertical) points along world +x in projection. Removes the arbitrary yaw of a drop."""
-    mat = np.empty(9)
-    mujoco.mju_quat2Mat(mat, np.asarray(quat, dtype=np.float64))
-    mat = mat.reshape(3, 3)
+    mat = rotation_matrix(quat)
     axis = mat[:, 0] if np.hypot(*mat[:2, 0]) > 0.3 else mat[:, 1]
     out = quat_multiply(yaw_quaternion(-np.arctan2(axis[1], axis[0])), quat)
     return out / np.linalg.norm(out)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nonprehensile_gym.geometry import pose_matrix, up_in_object
+from nonprehensile_gym.geometry import rotation_matrix, tilt_angle, up_in_object
 from nonprehensile_gym.primitive import poke as _simulate_poke
 
 PUSH_REACH = 0.09
@@ -122,13 +122,6 @@ PUSH_YAW_SPREAD = float(np.deg2rad(15.0))
 
 CANDIDATE_MIX = {"uniform": 0.2, "push": 0.25, "rotate": 0.25, "press_drag": 0.15, "lift_edge": 0.15}
 """Default share of each candidate family in one search (see ``OracleSearchPolicy``)."""
-
-
-def tilt_angle(quaternion_a: np.ndarray, quaternion_b: np.ndarray) -> float:
-    """Angle between the up-vectors (object frame) of two orientations, rad in [0, pi]: how
-    far apart their resting faces are, ignoring yaw."""
-    cos = float(np.dot(up_in_object(quaternion_a), up_in_object(quaternion_b)))
-    return float(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -366,13 +359,13 @@ class OracleSearchPolicy:
     def _goal_rotation(quat: np.ndarray, goal_quat: np.ndarray) -> np.ndarray:
         """(3,) world rotation vector (rad) the candidates aim at: the tilt that takes the goal's
         up-vector (object frame) to world +z while the face is wrong, else the yaw to the goal."""
-        rotation = pose_matrix(np.zeros(3), quat)[:3, :3]
+        rotation = rotation_matrix(quat)
         tilt = tilt_angle(quat, goal_quat)
         if tilt > TILT_GOAL_ANGLE:
             should_be_up = rotation @ up_in_object(goal_quat)  # world direction of the goal's "up"
             axis = np.cross(should_be_up, (0.0, 0.0, 1.0))
             return _unit(axis) * tilt
-        relative = pose_matrix(np.zeros(3), goal_quat)[:3, :3] @ rotation.T
+        relative = rotation_matrix(goal_quat) @ rotation.T
         angle = float(np.arccos(np.clip((np.trace(relative) - 1) / 2, -1.0, 1.0)))
         axis = np.array([relative[2, 1] - relative[1, 2], relative[0, 2] - relative[2, 0],
                          relative[1, 0] - relative[0, 1]])  # fmt: skip

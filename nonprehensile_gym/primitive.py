@@ -33,6 +33,7 @@ import mujoco
 import numpy as np
 
 from nonprehensile_gym.constants import TIMESTEP
+from nonprehensile_gym.geometry import quat_conjugate, quat_multiply, rotate_vector
 from nonprehensile_gym.gripper import MAX_FORCE, POSITION_GAIN, WORKSPACE_HIGH, WORKSPACE_LOW
 from nonprehensile_gym.physics import PoseAlignPhysics
 
@@ -312,17 +313,14 @@ def _retreat_directions(physics: PoseAlignPhysics, normal: np.ndarray, motion: n
     object), the reverse of the motion, the original normal, straight up; then sideways
     (the horizontal parts of the first two, and the four horizontal axes) for a finger
     caught under an overhang such as a handle."""
-    turn = np.empty(4)
-    mujoco.mju_mulQuat(turn, physics.object_quaternion(), contact_quat * (1.0, -1.0, -1.0, -1.0))
-    turned = np.empty(3)
-    mujoco.mju_rotVecQuat(turned, normal, turn)
+    turned = rotate_vector(quat_multiply(physics.object_quaternion(), quat_conjugate(contact_quat)), normal)
     flat = np.array([1.0, 1.0, 0.0])
     candidates = [turned, -motion, normal, np.array([0.0, 0.0, 1.0]), turned * flat, -motion * flat,
                   *np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]])]  # fmt: skip
     directions: list[np.ndarray] = []
     for c in candidates:
         length = np.linalg.norm(c)
-        if length < 1e-6:
+        if length < MIN_NORMAL_LENGTH:
             continue
         c = c / length
         if all(np.dot(c, d) < 0.99 for d in directions):  # skip near-duplicates

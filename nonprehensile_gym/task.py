@@ -21,13 +21,32 @@ from dm_control.mujoco import wrapper as dm_wrapper
 
 from nonprehensile_gym.arena import BIN_CENTER, BIN_SIZE
 from nonprehensile_gym.config import GOALS, TaskConfig
-from nonprehensile_gym.geometry import pose_matrix, quat_multiply, random_quaternions, rotation_angle, yaw_quaternion
+from nonprehensile_gym.constants import TIMESTEP
+from nonprehensile_gym.geometry import (
+    pose_matrix,
+    quat_multiply,
+    random_quaternions,
+    rotation_angle,
+    yaw_quaternion,
+)
 from nonprehensile_gym.objects import load_object_set
-from nonprehensile_gym.observation import CROP_HIGH, CROP_LOW, DepthCameras, DepthNoise, ObservationError, resample
+from nonprehensile_gym.observation import (
+    CROP_HIGH,
+    CROP_LOW,
+    DepthCameras,
+    DepthNoise,
+    ObservationError,
+    resample,
+)
 from nonprehensile_gym.physics import PoseAlignPhysics
 from nonprehensile_gym.primitive import FrameHook, PokeResult, poke, settle
-from nonprehensile_gym.constants import TIMESTEP
-from nonprehensile_gym.reward import corresponding_point_distance, goal_flow, is_success, observed_flow_distance, reward
+from nonprehensile_gym.reward import (
+    corresponding_point_distance,
+    goal_flow,
+    is_success,
+    observed_flow_distance,
+    reward,
+)
 from nonprehensile_gym.scene import compiled_model
 
 WALL_MARGIN = 0.03

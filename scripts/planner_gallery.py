@@ -39,12 +39,8 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from nonprehensile_gym.env import PoseAlign6DEnv  # noqa: E402
-from nonprehensile_gym.policies import (  # noqa: E402
-    FACE_CHANGE_ANGLE,
-    OracleSearchPolicy,
-    tilt_angle,
-    up_in_object,
-)
+from nonprehensile_gym.geometry import tilt_angle, up_in_object  # noqa: E402
+from nonprehensile_gym.policies import FACE_CHANGE_ANGLE, OracleSearchPolicy  # noqa: E402
 from nonprehensile_gym.rendering import save_video  # noqa: E402
 
 MAX_POKES = 10

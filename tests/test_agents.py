@@ -14,11 +14,9 @@ import numpy as np
 import pytest
 import torch
 import torch.distributions as D
-
-import nonprehensile_gym  # noqa: F401
 from conftest import AGENT_TEST_POINTS, load_agent, small_args, train_resume_reload
 
-
+import nonprehensile_gym  # noqa: F401
 
 hacman, hysac = load_agent("hacman"), load_agent("hysac")
 N = AGENT_TEST_POINTS  # the test setting of conftest.small_args

@@ -16,11 +16,9 @@ import numpy as np
 import pytest
 import torch
 import torch.distributions as D
-
-import nonprehensile_gym  # noqa: F401
 from conftest import AGENT_TEST_POINTS, load_agent, small_args, train_resume_reload
 
-
+import nonprehensile_gym  # noqa: F401
 
 diff_hysac, con_hysac = load_agent("diff_hysac"), load_agent("con_hysac")
 diff_td3, con_td3 = load_agent("hybrid_diff_td3"), load_agent("hybrid_con_td3")

@@ -11,6 +11,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from conftest import require_set
 from gymnasium.utils.env_checker import check_env
 
 import nonprehensile_gym  # noqa: F401  (registers the ids)
@@ -18,8 +19,6 @@ from nonprehensile_gym import suite
 from nonprehensile_gym.env import PoseAlign6DEnv
 from nonprehensile_gym.geometry import rotation_angle
 from nonprehensile_gym.policies import evaluate, planar_push_policy
-
-from conftest import require_set
 
 
 def test_check_env_passes():

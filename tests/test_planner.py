@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from nonprehensile_gym.env import PoseAlign6DEnv
-from nonprehensile_gym.policies import OracleSearchPolicy, tilt_angle
+from nonprehensile_gym.geometry import tilt_angle
+from nonprehensile_gym.policies import OracleSearchPolicy
 
 FAST = {"num_points": 128, "camera_resolution": 64}
 
