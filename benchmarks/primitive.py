@@ -89,9 +89,9 @@ class _Monitor:
 
     def sample(self):
         ph = self.physics
-        finger, floor, touching = _contacts(ph)
-        j = ph._ids()["object_dof"]
-        speed = float(np.linalg.norm(ph.raw_data.qvel[j : j + 3]))
+        finger, floor = ph.contact_penetrations()
+        touching = ph.fingers_touch_object()
+        speed = ph.object_speed()
         phase = self.hook.phase
         for key, value in (("finger_depth", finger), ("floor_depth", floor), ("speed", speed)):
             if value > getattr(self, key):
@@ -113,16 +113,6 @@ class _Monitor:
         """Height of the object's lowest surface point above the floor, m."""
         pose = self.physics.object_pose_matrix()
         return float(np.min(self.points @ pose[2, :3] + pose[2, 3])) - BIN_CENTER[2]
-
-
-def _contacts(physics):
-    """(finger-object depth m, object-bin depth m, whether a finger touches the object)."""
-    finger, floor = physics.contact_penetrations()
-    kinds = physics._contact_kinds  # built by contact_penetrations: 1 finger, 2 object part
-    d = physics.raw_data
-    n = d.ncon
-    touching = bool(n and np.any(kinds[d.contact.geom1[:n]] * kinds[d.contact.geom2[:n]] == 2))
-    return finger, floor, touching
 
 
 def classify(before: tuple[np.ndarray, np.ndarray], after: tuple[np.ndarray, np.ndarray]) -> str:

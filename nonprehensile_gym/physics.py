@@ -29,6 +29,9 @@ bits)."""
 
 _BIN_LIMIT = BIN_SIZE / 2 + BIN_ESCAPE_MARGIN
 
+_FINGER, _OBJECT_PART, _BIN_PLANE = 1, 2, 3
+"""Geom kinds for classifying contacts (distinct factors, so a pair's product names it)."""
+
 _WARNINGS_THAT_CORRUPT = np.array([
     mujoco.mjtWarning.mjWARN_INERTIA,
     mujoco.mjtWarning.mjWARN_CONTACTFULL,
@@ -61,6 +64,14 @@ class PoseAlignPhysics(dm_mujoco.Physics):
             "finger_geoms": np.array([m.geom(scoped(GRIPPER_MODEL, g)).id for g in FINGER_GEOMS]),
             "ghost_mocap": int(m.body_mocapid[m.body(GHOST_BODY).id]),
         }
+        # per geom: 1 finger, 2 object collision part, 3 bin plane, 0 anything else; the
+        # product over a contact's two geoms names the pair (2: finger-object, 6: object-bin)
+        kinds = np.zeros(m.ngeom, dtype=np.int8)
+        body = m.geom_bodyid[self._cached_ids["visual_geom"]]
+        kinds[(m.geom_bodyid == body) & (m.geom_contype > 0)] = _OBJECT_PART
+        kinds[m.geom_type == mujoco.mjtGeom.mjGEOM_PLANE] = _BIN_PLANE
+        kinds[self._cached_ids["finger_geoms"]] = _FINGER
+        self._contact_kinds = kinds
 
     def _ids(self) -> dict:
         """Addresses of the named elements in qpos, qvel, geoms and mocap bodies."""
@@ -89,6 +100,11 @@ class PoseAlignPhysics(dm_mujoco.Physics):
         self.data.qpos[i : i + 7] = (*position, *(q / np.linalg.norm(q)))
         self.data.qvel[j : j + 6] = 0.0
         mujoco.mj_forward(self.model.ptr, self.data.ptr)
+
+    def object_speed(self) -> float:
+        """Linear speed of the object's centre of mass, m/s."""
+        j = self._ids()["object_dof"]
+        return float(np.linalg.norm(self._qvel[j : j + 3]))
 
     def object_at_rest(self, linear: float, angular: float) -> bool:
         """Whether the object's linear speed (m/s) and angular speed (rad/s) are below these."""
@@ -209,22 +225,24 @@ class PoseAlignPhysics(dm_mujoco.Physics):
         """Deepest current penetrations (after the last forward or step), m, >= 0:
         (finger-object, object-bin), the bin being the floor and wall planes. Read from
         MuJoCo's signed contact distances (negative = overlap)."""
-        m, d = self.raw_model, self.raw_data
-        if not hasattr(self, "_contact_kinds"):
-            # per geom: 1 finger, 2 object collision part, 3 bin plane, 0 anything else
-            kinds = np.zeros(m.ngeom, dtype=np.int8)
-            body = m.geom_bodyid[self._ids()["visual_geom"]]
-            kinds[(m.geom_bodyid == body) & (m.geom_contype > 0)] = 2
-            kinds[m.geom_type == mujoco.mjtGeom.mjGEOM_PLANE] = 3
-            kinds[self._ids()["finger_geoms"]] = 1
-            self._contact_kinds = kinds
+        d = self.raw_data
         n = d.ncon
         if n == 0:
             return 0.0, 0.0
-        pair = self._contact_kinds[d.contact.geom1[:n]] * self._contact_kinds[d.contact.geom2[:n]]
+        pair = self._contact_pairs()
         depth = -d.contact.dist[:n]
-        finger = depth[pair == 2]  # 1 x 2
-        floor = depth[pair == 6]  # 2 x 3
+        finger = depth[pair == _FINGER * _OBJECT_PART]
+        floor = depth[pair == _OBJECT_PART * _BIN_PLANE]
         return (max(0.0, float(finger.max())) if len(finger) else 0.0,
                 max(0.0, float(floor.max())) if len(floor) else 0.0)  # fmt: skip
+
+    def fingers_touch_object(self) -> bool:
+        """Whether a finger touches the object (after the last forward or step)."""
+        return bool(np.any(self._contact_pairs() == _FINGER * _OBJECT_PART))
+
+    def _contact_pairs(self) -> np.ndarray:
+        """(ncon,) product of the two geoms' kinds of each current contact."""
+        d = self.raw_data
+        n = d.ncon
+        return self._contact_kinds[d.contact.geom1[:n]] * self._contact_kinds[d.contact.geom2[:n]]
 

@@ -68,7 +68,7 @@ def test_a_full_press_sinks_at_most_2_mm(procedural44, which):
         mujoco.mj_step(model, data)
         finger, floor = physics.contact_penetrations()
         finger_depth, floor_depth = max(finger_depth, finger), max(floor_depth, floor)
-        speed = max(speed, float(np.linalg.norm(data.qvel[physics._ids()["object_dof"]:][:3])))
+        speed = max(speed, physics.object_speed())
         saturated += bool(data.actuator_force[2] <= -0.999 * MAX_FORCE)
     assert physics.divergence() is None
     assert saturated > steps // 3, "the press never reached the force bound: the test would prove nothing"
@@ -84,7 +84,7 @@ def _hook_in_the_cup(task: PoseAlignTask) -> np.ndarray:
     physics = task.physics
     model, data = physics.model.ptr, physics.data.ptr
     centre = physics.object_position()
-    body = model.geom_bodyid[physics._ids()["visual_geom"]]
+    body = model.geom_bodyid[physics.visual_geom]
     parts_only = np.array([g == COLLISION_GROUP for g in range(6)], dtype=np.uint8)
     best, best_z = None, np.inf
     geomid = np.zeros(1, dtype=np.int32)

@@ -26,7 +26,7 @@ def test_pruned_cast_finds_exactly_the_object_points_of_a_full_cast(name):
     env.reset(seed=2)
     task = env.task
     model, data = task.physics.model.ptr, task.physics.data.ptr
-    geom = task.physics._ids()["visual_geom"]
+    geom = task.physics.visual_geom
     obj, _, _ = task.cameras.cast(model, data, geom, np.random.default_rng(0))
     brute = []
     groups = np.array(task.cameras._groups)
@@ -85,7 +85,7 @@ def test_depth_noise_moves_points_and_drops_some():
     a, _ = clean.reset(seed=0)
     b, _ = noisy.reset(seed=0)
     model, data = clean.task.physics.model.ptr, clean.task.physics.data.ptr
-    geom = clean.task.physics._ids()["visual_geom"]
+    geom = clean.task.physics.visual_geom
     raw_clean = clean.task.cameras.cast(model, data, geom, np.random.default_rng(0))[0]
     raw_noisy = noisy.task.cameras.cast(model, data, geom, np.random.default_rng(0), noisy.task.depth_noise)[0]
     assert 0.6 * len(raw_clean) < len(raw_noisy) < 0.8 * len(raw_clean)
@@ -104,7 +104,7 @@ def test_the_prepared_background_equals_voxelising_the_cast_from_scratch():
         env.reset(seed=seed)
         task = env.task
         model, data = task.physics.model.ptr, task.physics.data.ptr
-        geom = task.physics._ids()["visual_geom"]
+        geom = task.physics.visual_geom
         prepared = task.cameras.point_cloud(model, data, geom, np.random.default_rng(0)).background_points
         _, _, fresh = task.cameras.cast(model, data, geom, np.random.default_rng(0))
         scratch, _ = voxel_downsample(fresh[_inside_crop(fresh)], BACKGROUND_VOXEL)
