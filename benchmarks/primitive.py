@@ -58,6 +58,7 @@ from nonprehensile_gym.arena import BIN_CENTER
 from nonprehensile_gym.config import TaskConfig
 from nonprehensile_gym.geometry import rotation_angle, tilt_angle
 from nonprehensile_gym.objects import load_object_set
+from nonprehensile_gym.observation import ObservationError
 from nonprehensile_gym.primitive import FrameHook
 from nonprehensile_gym.task import PoseAlignTask
 
@@ -172,7 +173,7 @@ def run(object_set: str, pokes: int, per_episode: int, seed: int, families: list
                     if i > 0:
                         try:
                             task.get_observation(rng)
-                        except Exception:  # the cameras see no object point: a new episode
+                        except ObservationError:  # the cameras see no object point: a new episode
                             break
                     location, motion = draw_poke(family, rng, task.episode.object_normals)
                     before = (physics.object_position(), physics.object_quaternion())

@@ -287,7 +287,7 @@ class OracleSearchPolicy:
         """Best score of ``k2`` second pokes from the current (settled) state, contact points
         from a fresh cast of the task's cameras. The caller restores the state."""
         physics = task.physics
-        cloud = task.cameras.point_cloud(physics.model.ptr, physics.data.ptr, physics._ids()["visual_geom"],
+        cloud = task.cameras.point_cloud(physics.model.ptr, physics.data.ptr, physics.visual_geom,
                                          self.rng, task.depth_noise)  # fmt: skip
         if len(cloud.object_points) == 0:
             return float("inf"), 0, 0
