@@ -6,10 +6,13 @@ the figures are those of the files a user runs; TensorBoard runs go to ``runs/``
 scripted pusher and the random policy, and a summary (budget, wall time, env steps/s,
 updates/s, final success per seed) is written to ``runs/learning_<env_id>.json`` and printed.
 
-    # the CPU setting of the README on the cube (about an hour per run on 2 cores)
+    # the CPU setting of the README on the cube (2 runs at once on 2 cores; run it again
+    # after a kill: finished runs are skipped, killed ones resume from their checkpoint)
     python benchmarks/learning.py --agents hacman hysac --seeds 1 2 3 --env-id PoseAlignCubePlanar-v0
     # then all train objects, planar goals, with the same budget
     python benchmarks/learning.py --agents hacman hysac --seeds 1 2 3 --env-id PoseAlignPlanar-v0
+    # summarise and plot what is in runs/ (launches nothing)
+    python benchmarks/learning.py --collect --env-id PoseAlignCubePlanar-v0
     # only the random policy's level (100 episodes)
     python benchmarks/learning.py --random-baseline --env-id PoseAlignCubePlanar-v0
     # any agent flag after "--", e.g. a shorter budget (say so beside every figure)
@@ -57,12 +60,43 @@ def random_policy_success(
     return float(np.mean(success)), float(np.mean(distance))
 
 
-def last_scalar(run: Path, tag: str) -> float | None:
+def read_run(run: Path) -> dict:
+    """Final evaluation, rates and wall time of one run folder (all its TensorBoard files).
+
+    A resumed run appends a new event file to the same folder; its wall time is the sum over
+    files of (last event - first event), so the time between a kill and the resume is not
+    counted.
+    """
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    acc = EventAccumulator(str(run), size_guidance={"scalars": 0})
-    acc.Reload()
-    return acc.Scalars(tag)[-1].value if tag in acc.Tags()["scalars"] else None
+    record: dict = {"run": run.name, "wall_time_s": 0.0}
+    last: dict = {}
+    for events in sorted(run.glob("events.out.tfevents.*")):
+        acc = EventAccumulator(str(events), size_guidance={"scalars": 0})
+        acc.Reload()
+        times = [e.wall_time for tag in acc.Tags()["scalars"] for e in acc.Scalars(tag)]
+        if times:
+            record["wall_time_s"] += max(times) - min(times)
+        for tag in acc.Tags()["scalars"]:
+            e = acc.Scalars(tag)[-1]
+            if tag not in last or e.step >= last[tag][0]:
+                last[tag] = (e.step, e.value)
+    record["wall_time_s"] = round(record["wall_time_s"], 1)
+    for key, tag in (
+        ("final_eval_success", "eval/train_success_rate"),
+        ("final_eval_distance_m", "eval/train_final_distance"),
+        ("env_steps_per_s", "charts/SPS"),
+        ("updates_per_s", "charts/updates_per_second"),
+    ):
+        record[key] = last[tag][1] if tag in last else None
+    record["env_steps"] = last["eval/train_success_rate"][0] if "eval/train_success_rate" in last else None
+    return record
+
+
+def run_folder(env_id: str, agent: str, seed: int) -> Path | None:
+    """The newest ``runs/{env_id}__{agent}__{seed}__{time}`` folder, or None."""
+    runs = sorted((ROOT / "runs").glob(f"{env_id}__{agent}__{seed}__*"), key=lambda p: int(p.name.split("__")[-1]))
+    return runs[-1] if runs else None
 
 
 def main():
@@ -77,7 +111,13 @@ def main():
     parser.add_argument("--env-id", default="PoseAlignCubePlanar-v0")
     parser.add_argument("--preset", default="cpu")
     parser.add_argument(
-        "--jobs", type=int, default=1, help="runs at once (1 on a 2-core machine: env + learner)"
+        "--jobs", type=int, default=2, help="runs at once (each is one process on one core with --preset cpu)"
+    )
+    parser.add_argument(
+        "--checkpoint-every", type=int, default=5_000, help="env steps between resumable checkpoints"
+    )
+    parser.add_argument(
+        "--collect", action="store_true", help="launch nothing: summarise and plot the runs already in runs/"
     )
     parser.add_argument("--random-baseline", action="store_true", help="only measure the random policy")
     parser.add_argument("--episodes", type=int, default=100, help="episodes of the random policy")
@@ -85,18 +125,26 @@ def main():
     a = parser.parse_args(argv)
 
     summary_path = ROOT / "runs" / f"learning_{a.env_id}.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {"runs": []}
-    rand = random_policy_success(a.env_id, a.num_points, a.episodes)
-    summary["random_policy"] = {"success": rand[0], "final_distance": rand[1], "episodes": a.episodes}
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    if a.random_baseline or "random_policy" not in summary:
+        rand = random_policy_success(a.env_id, a.num_points, a.episodes)
+        summary["random_policy"] = {"success": rand[0], "final_distance": rand[1], "episodes": a.episodes}
+    rand = summary["random_policy"]
     print(
-        f"random policy on {a.env_id}: success {rand[0]:.2f}, final distance {rand[1]:.3f} m ({a.episodes} episodes)"
+        f"random policy on {a.env_id}: success {rand['success']:.2f}, "
+        f"final distance {rand['final_distance']:.3f} m ({rand['episodes']} episodes)"
     )
-    if not a.random_baseline:
-        queue = [(agent, seed) for seed in a.seeds for agent in a.agents]
-        running: list = []
+    jobs = [(agent, seed) for seed in a.seeds for agent in a.agents]
+    if not (a.random_baseline or a.collect):
+        # A run is finished when its final model exists; a killed one continues from its checkpoint.
+        queue, running = list(jobs), []
         while queue or running:
             while queue and len(running) < a.jobs:
                 agent, seed = queue.pop(0)
+                run = run_folder(a.env_id, agent, seed)
+                if run is not None and (run / f"{agent}.cleanrl_model").is_file():
+                    print(f"{run.name}: finished, skipped")
+                    continue
                 cmd = [
                     sys.executable,
                     str(ROOT / "agents" / f"{agent}.py"),
@@ -106,39 +154,30 @@ def main():
                     str(seed),
                     "--env-id",
                     a.env_id,
+                    "--checkpoint-every",
+                    str(a.checkpoint_every),
+                    "--save-model",
                     *extra,
                 ]
+                if run is not None and (run / "checkpoint.pt").is_file():
+                    cmd += ["--resume", str(run / "checkpoint.pt")]
                 print("$", " ".join(cmd), flush=True)
-                before = set((ROOT / "runs").glob(f"{a.env_id}__{agent}__{seed}__*"))
-                running.append((agent, seed, cmd, before, time.time(), subprocess.Popen(cmd, cwd=ROOT)))
+                log = ROOT / "runs" / f"learning_{a.env_id}_{agent}_{seed}.log"
+                with log.open("a") as out:  # the child keeps its own copy of the descriptor
+                    running.append((cmd, subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)))
             time.sleep(5)
-            for job in list(running):
-                agent, seed, cmd, before, t0, proc = job
-                if proc.poll() is None:
-                    continue
+            for job in [j for j in running if j[1].poll() is not None]:
                 running.remove(job)
-                new = sorted(set((ROOT / "runs").glob(f"{a.env_id}__{agent}__{seed}__*")) - before)
-                run = new[-1] if new else None
-                record = {
-                    "agent": agent,
-                    "seed": seed,
-                    "command": " ".join(cmd[1:]),
-                    "returncode": proc.returncode,
-                    "wall_time_s": round(time.time() - t0, 1),
-                    "run": run.name if run else None,
-                }
-                if run is not None:
-                    for key, tag in (
-                        ("final_eval_success", "eval/train_success_rate"),
-                        ("final_eval_distance_m", "eval/train_final_distance"),
-                        ("env_steps_per_s", "charts/SPS"),
-                        ("updates_per_s", "charts/updates_per_second"),
-                    ):
-                        record[key] = last_scalar(ROOT / "runs" / run.name, tag)
-                summary["runs"].append(record)
-                print(json.dumps(record), flush=True)
-                summary_path.parent.mkdir(exist_ok=True)
-                summary_path.write_text(json.dumps(summary, indent=1))
+                print(f"exit {job[1].returncode}: {' '.join(job[0][1:])}", flush=True)
+    summary["runs"] = []
+    for agent, seed in jobs:
+        run = run_folder(a.env_id, agent, seed)
+        if run is None:
+            continue
+        record = {"agent": agent, "seed": seed, "finished": (run / f"{agent}.cleanrl_model").is_file()}
+        record.update(read_run(run))
+        summary["runs"].append(record)
+        print(json.dumps(record), flush=True)
     summary_path.parent.mkdir(exist_ok=True)
     summary_path.write_text(json.dumps(summary, indent=1))
     out = ROOT / "docs" / f"learning_{a.env_id}.png"
@@ -150,7 +189,7 @@ def main():
             "--env-id",
             a.env_id,
             "--random",
-            f"{rand[0]:.2f}",
+            f"{rand['success']:.2f}",
             "--out",
             str(out),
             "--budget",

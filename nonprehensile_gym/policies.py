@@ -120,6 +120,10 @@ RIM_BAND = 0.3
 PUSH_YAW_SPREAD = float(np.deg2rad(15.0))
 """Push candidates spread their direction around the goal direction by this (std, rad)."""
 
+MIN_IMPROVEMENT = 1e-3
+"""A search batch improves on the current state when its best score is lower by more than
+this, m; otherwise the planner may draw another batch (``k_max``)."""
+
 CANDIDATE_MIX = {"uniform": 0.2, "push": 0.25, "rotate": 0.25, "press_drag": 0.15, "lift_edge": 0.15}
 """Default share of each candidate family in one search (see ``OracleSearchPolicy``)."""
 
@@ -194,13 +198,15 @@ class OracleSearchPolicy:
 
     The search never touches the environment's generator (observations are not taken, so
     ``env.np_random`` is not consumed); every draw comes from the policy's own generator,
-    seeded by ``seed``. Cost: K + beam * k2 simulated pokes per call (about 10-25 ms each on
-    one core).
+    seeded by ``seed``. Cost: K (up to k_max while nothing improves) + beam * k2 simulated
+    pokes per call (about 10-25 ms each on one core).
 
     Args:
         k: candidate pokes simulated from the current state (>= 1).
         beam: outcomes expanded by a second poke (0: greedy one-step search).
         k2: candidate second pokes per expanded outcome.
+        k_max: most first pokes per call (>= k; default k): while no candidate so far improves
+            the score by ``MIN_IMPROVEMENT``, another k are drawn and simulated, up to k_max.
         tilt_weight: weight of the tilt term in the score (0: distance only).
         seed: seed of the policy's generator.
         mix: share of each candidate family (keys of ``CANDIDATE_MIX``), normalised.
@@ -209,16 +215,17 @@ class OracleSearchPolicy:
     """
 
     def __init__(self, k: int = 48, beam: int = 0, k2: int = 16, tilt_weight: float = 0.5, seed: int = 0,
-                 mix: dict[str, float] | None = None, overshoot: float = 0.02):  # fmt: skip
+                 mix: dict[str, float] | None = None, overshoot: float = 0.02, k_max: int | None = None):  # fmt: skip
         mix = dict(CANDIDATE_MIX if mix is None else mix)
         unknown = sorted(set(mix) - set(CANDIDATE_MIX))
         if unknown or not mix or any(v < 0 for v in mix.values()) or sum(mix.values()) <= 0:
             raise ValueError(f"mix: non-negative shares of {sorted(CANDIDATE_MIX)} with a positive sum, "
                              f"got {mix!r}")  # fmt: skip
-        if k < 1 or beam < 0 or k2 < 1 or tilt_weight < 0:
-            raise ValueError(f"need k >= 1, beam >= 0, k2 >= 1, tilt_weight >= 0; got k={k}, beam={beam}, "
-                             f"k2={k2}, tilt_weight={tilt_weight}")  # fmt: skip
-        self.k, self.beam, self.k2 = int(k), int(beam), int(k2)
+        k_max = k if k_max is None else k_max
+        if k < 1 or beam < 0 or k2 < 1 or tilt_weight < 0 or k_max < k:
+            raise ValueError(f"need k >= 1, beam >= 0, k2 >= 1, tilt_weight >= 0, k_max >= k; got k={k}, "
+                             f"beam={beam}, k2={k2}, tilt_weight={tilt_weight}, k_max={k_max}")  # fmt: skip
+        self.k, self.beam, self.k2, self.k_max = int(k), int(beam), int(k2), int(k_max)
         self.tilt_weight = float(tilt_weight)
         self.mix = {name: share / sum(mix.values()) for name, share in mix.items()}
         self.overshoot = float(overshoot)
@@ -246,19 +253,29 @@ class OracleSearchPolicy:
         simulated = valid = 0
         success = task.config.success_distance
         try:
-            first = self._candidates(task, episode.object_points, episode.object_normals, self.k)
-            outcomes = []  # (score, distance, index into first, state after)
-            for i, (location, motion, _) in enumerate(first):
-                result = task.poke(location, motion.astype(np.float64))
-                simulated += 1
-                if result.valid and result.error is None:
-                    valid += 1
-                    distance = task.distance()
-                    state = physics.save_state() if self.beam else None
-                    outcomes.append((self._score(task, distance, radius), distance, i, state))
-                physics.restore_state(root)
-                if outcomes and outcomes[-1][1] < success and outcomes[-1][2] == i:
-                    break  # success now: nothing can beat it within the budget
+            here = self._score(task, task.distance(), radius)
+            first, outcomes = [], []  # outcomes: (score, distance, index into first, state after)
+            solved = False
+            while not solved:
+                batch = self._candidates(task, episode.object_points, episode.object_normals, self.k)
+                for i, (location, motion, _) in enumerate(batch, start=len(first)):
+                    result = task.poke(location, motion.astype(np.float64))
+                    simulated += 1
+                    if result.valid and result.error is None:
+                        valid += 1
+                        distance = task.distance()
+                        state = physics.save_state() if self.beam else None
+                        outcomes.append((self._score(task, distance, radius), distance, i, state))
+                    physics.restore_state(root)
+                    if outcomes and outcomes[-1][1] < success and outcomes[-1][2] == i:
+                        solved = True  # success now: nothing can beat it within the budget
+                        break
+                first += batch
+                # escalation: no candidate of the batches so far improves on the current state
+                # (a stuck face, a fine final alignment): draw k more, up to k_max in all
+                improved = outcomes and min(o[0] for o in outcomes) < here - MIN_IMPROVEMENT
+                if improved or len(first) + self.k > self.k_max:
+                    break
             if not outcomes:  # every candidate was invalid: the step will be an invalid poke
                 location, motion, family = first[0]
                 action = {"location": int(location), "motion": motion}

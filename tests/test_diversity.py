@@ -1,0 +1,88 @@
+"""benchmarks/diversity.py: its measures on cases whose answer is known, and an end-to-end run on
+untrained tiny actors of the three max-entropy agents (the figures of trained ones are in the
+README)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import load_agent, small_args
+
+from nonprehensile_gym.geometry import yaw_quaternion
+
+spec = importlib.util.spec_from_file_location(
+    "bench_diversity", Path(__file__).resolve().parents[1] / "benchmarks" / "diversity.py"
+)
+diversity = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(diversity)
+
+
+def test_mean_shift_counts_separated_blobs():
+    rng = np.random.default_rng(0)
+    one = rng.normal(0.0, 0.05, (200, 3))
+    two = np.concatenate([one[:100] - 0.6, one[100:] + 0.6])
+    three = np.concatenate([two, rng.normal(0.0, 0.05, (100, 3)) + [0.6, -0.6, 0.0]])
+    assert diversity.mean_shift_modes(one, 0.25, 0.05) == 1
+    assert diversity.mean_shift_modes(two, 0.25, 0.05) == 2
+    assert diversity.mean_shift_modes(three, 0.25, 0.05) == 3
+    # a blob below the share threshold is not a mode
+    rare = np.concatenate([one, rng.normal(0.0, 0.05, (5, 3)) + 0.8])
+    assert diversity.mean_shift_modes(rare, 0.25, 0.05) == 1
+
+
+def test_pairwise_distance_by_hand():
+    x = np.array([[0.0, 0.0], [3.0, 4.0], [0.0, 4.0]])
+    assert diversity.mean_pairwise_distance(x) == pytest.approx((5 + 3 + 4) / 3)
+
+
+def test_push_flip_rule():
+    identity = np.array([1.0, 0.0, 0.0, 0.0])
+    assert diversity.poke_kind(identity, yaw_quaternion(1.5)) == "push"  # turning about z keeps the face
+    half = np.sqrt(0.5)
+    assert diversity.poke_kind(identity, np.array([half, half, 0.0, 0.0])) == "flip"  # 90 deg about x
+    small = np.array([np.cos(0.1), np.sin(0.1), 0.0, 0.0])  # 11 deg about x: a wobble
+    assert diversity.poke_kind(identity, small) == "push"
+
+
+def test_contact_octant_in_object_frame():
+    pose = np.concatenate([[1.0, 2.0, 0.0], yaw_quaternion(np.pi / 2)])  # object x is world y
+    assert diversity.contact_octant(np.array([1.0, 2.1, 0.05]), pose, np.zeros(3)) == "+++"
+    assert diversity.contact_octant(np.array([0.9, 2.0 - 1e-3, -0.01]), pose, np.zeros(3)) == "-+-"
+
+
+def test_unknown_agent_is_named():
+    with pytest.raises(ValueError, match="hacman"):
+        diversity.load_agent("hacman")
+
+
+def test_end_to_end_on_untrained_actors(tmp_path, capsys):
+    models = []
+    for name in diversity.AGENTS:
+        agent = load_agent(name)
+        args = small_args(agent)
+        torch.manual_seed(0)
+        actor = diversity.build_actor(name, agent, args)
+        path = tmp_path / name / f"{name}.cleanrl_model"
+        path.parent.mkdir()
+        torch.save({"actor": actor.state_dict(), "args": vars(args)}, path)
+        models.append(str(path))
+    out = tmp_path / "diversity.json"
+    args = ["--states", "2", "--samples", "16", "--rollouts", "2", "--json", str(out)]
+    assert diversity.main(models + args) == 0
+    results = json.loads(out.read_text())
+    assert [r["agent"] for r in results.values()] == list(diversity.AGENTS)
+    for r in results.values():
+        s = r["states"]
+        assert 0.0 < s["location_entropy_nats"] <= s["location_entropy_max_nats"] + 1e-6
+        assert 1 <= s["distinct_points"] <= 16 and s["contact_pairwise_m"] > 0.0
+        assert s["motion_modes_at_best"] >= 1 and s["motion_pairwise_at_best"] > 0.0
+        assert r["rollouts"]["rollouts"] == 2
+    # the same seeds give the same figures
+    assert diversity.main(models + args[:-1] + [str(tmp_path / "again.json")]) == 0
+    assert json.loads((tmp_path / "again.json").read_text()) == results
+    assert "push/flip seqs" in capsys.readouterr().out
