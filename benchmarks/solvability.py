@@ -18,9 +18,10 @@ Episodes: for object number j (index order of the set) and repeat e, the episode
 (the registered ids' ``max_episode_steps``) and ends on success (distance < 3 cm).
 
 Default budget: K = 48 candidate pokes per step, no beam (greedy), score = distance +
-0.5 * tilt * r (see the planner), i.e. at most 48 simulated pokes per step and 480 per
-episode. ``--k-max M`` lets a step that found no improvement on the current state draw K
-more, up to M in all (the README's figures use M = 192: at most 1,920 per episode).
+0.5 * tilt * r (see the planner), i.e. 48 simulated pokes per step and 480 per
+episode, plus escalation: a step that found no improvement on the current state draws K more,
+up to ``--k-max`` in all (default 4 K = 192: at most 1,920 per episode; ``--k-max 48`` turns
+it off).
 ``--beam B --k2 K2`` adds B * K2 second pokes per step.
 
 Per episode it records: solved, pokes used, final distance (m), the start's and the end's
@@ -227,7 +228,7 @@ def main() -> None:
     parser.add_argument("--beam", type=int, default=0, help="outcomes expanded by a second poke (default 0)")
     parser.add_argument("--k2", type=int, default=16, help="second pokes per expanded outcome (default 16)")
     parser.add_argument("--k-max", type=int, default=None,
-                        help="most first pokes per step: while none improves, k more are drawn (default k)")  # fmt: skip
+                        help="most first pokes per step: while none improves, k more are drawn (default 4 k)")  # fmt: skip
     parser.add_argument("--tilt-weight", type=float, default=0.5, help="tilt term's weight (default 0.5)")
     parser.add_argument("--jobs", type=int, default=1, help="worker processes, each with its own envs")
     parser.add_argument("--num-points", type=int, default=400, help="env num_points (default 400)")
@@ -236,7 +237,9 @@ def main() -> None:
     parser.add_argument("--json", type=Path, help="write every episode record here")
     args = parser.parse_args()
 
-    k_max = args.k if args.k_max is None else args.k_max
+    from nonprehensile_gym.policies import ESCALATION
+
+    k_max = ESCALATION * args.k if args.k_max is None else args.k_max
     planner = {"k": args.k, "k_max": k_max, "beam": args.beam, "k2": args.k2, "tilt_weight": args.tilt_weight}
     print(f"oracle search planner (privileged): {planner}; at most {k_max + args.beam * args.k2} simulated "
           f"pokes per step, {MAX_POKES} pokes per episode")  # fmt: skip

@@ -124,6 +124,10 @@ MIN_IMPROVEMENT = 1e-3
 """A search batch improves on the current state when its best score is lower by more than
 this, m; otherwise the planner may draw another batch (``k_max``)."""
 
+ESCALATION = 4
+"""Default k_max / k: a stuck step may simulate up to 4 batches of k (measured: on procedural44
+6D goals greedy K = 48 solves 0.84 without escalation and 0.93 with it; README)."""
+
 CANDIDATE_MIX = {"uniform": 0.2, "push": 0.25, "rotate": 0.25, "press_drag": 0.15, "lift_edge": 0.15}
 """Default share of each candidate family in one search (see ``OracleSearchPolicy``)."""
 
@@ -205,8 +209,9 @@ class OracleSearchPolicy:
         k: candidate pokes simulated from the current state (>= 1).
         beam: outcomes expanded by a second poke (0: greedy one-step search).
         k2: candidate second pokes per expanded outcome.
-        k_max: most first pokes per call (>= k; default k): while no candidate so far improves
-            the score by ``MIN_IMPROVEMENT``, another k are drawn and simulated, up to k_max.
+        k_max: most first pokes per call (>= k; default ``ESCALATION`` * k): while no candidate
+            so far improves the score by ``MIN_IMPROVEMENT``, another k are drawn and simulated,
+            up to k_max (k_max = k: one batch, no escalation).
         tilt_weight: weight of the tilt term in the score (0: distance only).
         seed: seed of the policy's generator.
         mix: share of each candidate family (keys of ``CANDIDATE_MIX``), normalised.
@@ -221,7 +226,7 @@ class OracleSearchPolicy:
         if unknown or not mix or any(v < 0 for v in mix.values()) or sum(mix.values()) <= 0:
             raise ValueError(f"mix: non-negative shares of {sorted(CANDIDATE_MIX)} with a positive sum, "
                              f"got {mix!r}")  # fmt: skip
-        k_max = k if k_max is None else k_max
+        k_max = ESCALATION * k if k_max is None else k_max
         if k < 1 or beam < 0 or k2 < 1 or tilt_weight < 0 or k_max < k:
             raise ValueError(f"need k >= 1, beam >= 0, k2 >= 1, tilt_weight >= 0, k_max >= k; got k={k}, "
                              f"beam={beam}, k2={k2}, tilt_weight={tilt_weight}, k_max={k_max}")  # fmt: skip

@@ -115,7 +115,8 @@ def find(scene: str, args) -> Found | None:
         tried += 1
         if tried > args.max_episodes:
             break
-        policy = OracleSearchPolicy(k=args.k, beam=args.beam, k2=args.k2, seed=seed)
+        # k_max = k: the committed GIFs were found by the planner without escalation
+        policy = OracleSearchPolicy(k=args.k, k_max=args.k, beam=args.beam, k2=args.k2, seed=seed)
         start_quat = info["object_pose"][3:]
         actions, key_poke, wall = [], None, False
         for t in range(MAX_POKES):

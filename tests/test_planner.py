@@ -92,14 +92,14 @@ def test_bad_arguments_raise(kwargs):
 
 def test_escalation_draws_more_only_while_nothing_improves(monkeypatch):
     """k_max: while no candidate improves on the current state another k are simulated, up
-    to k_max; the state is still restored exactly; k_max = k (the default) searches once."""
+    to k_max; the state is still restored exactly; k_max = k searches once."""
     import nonprehensile_gym.policies as policies
 
     kwargs = dict(FAST, object_set="cube", goal="6d")
     searched, plain = PoseAlign6DEnv(**kwargs), PoseAlign6DEnv(**kwargs)
     searched.reset(seed=2)
     plain.reset(seed=2)
-    assert OracleSearchPolicy(k=4, seed=0).search(searched).simulated_pokes <= 4
+    assert OracleSearchPolicy(k=4, k_max=4, seed=0).search(searched).simulated_pokes <= 4
     monkeypatch.setattr(policies, "MIN_IMPROVEMENT", 1e3)  # nothing counts as an improvement
     plan = OracleSearchPolicy(k=4, k_max=12, seed=0).search(searched)
     assert plan.simulated_pokes == 12 or plan.predicted_distance < searched.unwrapped.task.config.success_distance
