@@ -28,7 +28,7 @@ the resting face) turned by more than 20 deg (the face-change rule of
 ``benchmarks/primitive.py``), else a **push**. Reported: the success rate, the number of
 distinct push/flip sequences among the successful rollouts, and the number of distinct
 sequences of contact regions (each poke's contact point named by the octant of the object's
-bounding box it lies in, in the object frame), which separates pushes from different sides.
+own frame it lies in), which separates pushes from different sides.
 
     python benchmarks/diversity.py runs/PoseAlignCubePlanar-v0__hysac__1__*/hysac.cleanrl_model \\
         runs/PoseAlignCubePlanar-v0__diff_hysac__1__*/diff_hysac.cleanrl_model --json runs/diversity.json
@@ -152,10 +152,10 @@ def poke_kind(quat_before: np.ndarray, quat_after: np.ndarray) -> str:
     return "flip" if tilt_angle(quat_before, quat_after) > FLIP_ANGLE else "push"
 
 
-def contact_octant(contact: np.ndarray, pose: np.ndarray, centre: np.ndarray) -> str:
-    """The octant ("+-+" etc.) of the object frame, about the centre of its points, that a
-    world contact point (3,) lies in; pose (7,) the object's position and quaternion."""
-    local = rotation_matrix(pose[3:]).T @ (contact - pose[:3]) - centre
+def contact_octant(contact: np.ndarray, pose: np.ndarray) -> str:
+    """The octant ("+-+" etc.) of the object's own frame (about its origin) that a world
+    contact point (3,) lies in; pose (7,) the object's position and quaternion."""
+    local = rotation_matrix(pose[3:]).T @ (contact - pose[:3])
     return "".join("+" if c >= 0 else "-" for c in local)
 
 
@@ -191,14 +191,12 @@ def rollouts(policy, env, seed: int, count: int) -> dict:
     for r in range(count):
         torch.manual_seed(r)
         obs, info = env.reset(seed=seed)
-        centre = obs["points"][: args.num_points, :3].mean(0)  # object frame centre from the first cloud
-        centre = rotation_matrix(info["object_pose"][3:]).T @ (centre - info["object_pose"][:3])
         seq, reg, done = [], [], False
         while not done:
             points, flow = module.to_tensor({k: v[None] for k, v in obs.items()}, "cpu")
             location, motion = module.act(actor, points, flow, args, deterministic=False)
             before = info["object_pose"]
-            reg.append(contact_octant(obs["points"][location[0], :3], before, centre))
+            reg.append(contact_octant(obs["points"][location[0], :3], before))
             obs, _, terminated, truncated, info = env.step({"location": int(location[0]), "motion": motion[0]})
             if "physics_error" not in info:
                 seq.append(poke_kind(before[3:], info["object_pose"][3:]))

@@ -51,8 +51,8 @@ def test_push_flip_rule():
 
 def test_contact_octant_in_object_frame():
     pose = np.concatenate([[1.0, 2.0, 0.0], yaw_quaternion(np.pi / 2)])  # object x is world y
-    assert diversity.contact_octant(np.array([1.0, 2.1, 0.05]), pose, np.zeros(3)) == "+++"
-    assert diversity.contact_octant(np.array([0.9, 2.0 - 1e-3, -0.01]), pose, np.zeros(3)) == "-+-"
+    assert diversity.contact_octant(np.array([1.0, 2.1, 0.05]), pose) == "+++"
+    assert diversity.contact_octant(np.array([0.9, 2.0 - 1e-3, -0.01]), pose) == "-+-"
 
 
 def test_unknown_agent_is_named():
