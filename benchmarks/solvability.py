@@ -21,7 +21,8 @@ Default budget: K = 48 candidate pokes per step, no beam (greedy), score = dista
 0.5 * tilt * r (see the planner), i.e. 48 simulated pokes per step and 480 per
 episode, plus escalation: a step that found no improvement on the current state draws K more,
 up to ``--k-max`` in all (default 4 K = 192: at most 1,920 per episode; ``--k-max 48`` turns
-it off).
+it off); near the goal a batch must also close ``--gap-share`` (default 0.5) of the way to the
+success distance, at most 1 cm, to count as an improvement.
 ``--beam B --k2 K2`` adds B * K2 second pokes per step.
 
 Per episode it records: solved, pokes used, final distance (m), the start's and the end's
@@ -229,6 +230,8 @@ def main() -> None:
     parser.add_argument("--k2", type=int, default=16, help="second pokes per expanded outcome (default 16)")
     parser.add_argument("--k-max", type=int, default=None,
                         help="most first pokes per step: while none improves, k more are drawn (default 4 k)")  # fmt: skip
+    parser.add_argument("--gap-share", type=float, default=None,
+                        help="escalate until a batch also closes this share of the gap to success (default 0.5)")  # fmt: skip
     parser.add_argument("--tilt-weight", type=float, default=0.5, help="tilt term's weight (default 0.5)")
     parser.add_argument("--jobs", type=int, default=1, help="worker processes, each with its own envs")
     parser.add_argument("--num-points", type=int, default=400, help="env num_points (default 400)")
@@ -237,10 +240,12 @@ def main() -> None:
     parser.add_argument("--json", type=Path, help="write every episode record here")
     args = parser.parse_args()
 
-    from nonprehensile_gym.policies import ESCALATION
+    from nonprehensile_gym.policies import ESCALATION, GAP_SHARE
 
     k_max = ESCALATION * args.k if args.k_max is None else args.k_max
-    planner = {"k": args.k, "k_max": k_max, "beam": args.beam, "k2": args.k2, "tilt_weight": args.tilt_weight}
+    gap_share = GAP_SHARE if args.gap_share is None else args.gap_share
+    planner = {"k": args.k, "k_max": k_max, "gap_share": gap_share, "beam": args.beam, "k2": args.k2,
+               "tilt_weight": args.tilt_weight}  # fmt: skip
     print(f"oracle search planner (privileged): {planner}; at most {k_max + args.beam * args.k2} simulated "
           f"pokes per step, {MAX_POKES} pokes per episode")  # fmt: skip
     print(f"object set {args.object_set}; {args.episodes_per_object} episode(s) per object, seeds "

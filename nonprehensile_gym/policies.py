@@ -124,9 +124,17 @@ MIN_IMPROVEMENT = 1e-3
 """A search batch improves on the current state when its best score is lower by more than
 this, m; otherwise the planner may draw another batch (``k_max``)."""
 
+GAP_SHARE = 0.5
+"""Default ``gap_share``: near the goal, escalate until a batch closes half the way to success
+(measured on procedural44 6D goals, 3 episodes per object: 0.87 with 0, 0.91 with 0.5; README)."""
+
+MAX_REQUIRED = 0.01
+"""The most improvement (m) ``gap_share`` ever asks of a batch before it stops escalating."""
+
 ESCALATION = 4
 """Default k_max / k: a stuck step may simulate up to 4 batches of k (measured: on procedural44
-6D goals greedy K = 48 solves 0.84 without escalation and 0.93 with it; README)."""
+6D goals, one episode per object, greedy K = 48 solves 0.84 without escalation and 0.93 with it;
+README)."""
 
 CANDIDATE_MIX = {"uniform": 0.2, "push": 0.25, "rotate": 0.25, "press_drag": 0.15, "lift_edge": 0.15}
 """Default share of each candidate family in one search (see ``OracleSearchPolicy``)."""
@@ -212,6 +220,9 @@ class OracleSearchPolicy:
         k_max: most first pokes per call (>= k; default ``ESCALATION`` * k): while no candidate
             so far improves the score by ``MIN_IMPROVEMENT``, another k are drawn and simulated,
             up to k_max (k_max = k: one batch, no escalation).
+        gap_share: a batch must also improve the score by this share of its excess over the
+            success distance (at most ``MAX_REQUIRED``) to stop the escalation (0: only
+            ``MIN_IMPROVEMENT``).
         tilt_weight: weight of the tilt term in the score (0: distance only).
         seed: seed of the policy's generator.
         mix: share of each candidate family (keys of ``CANDIDATE_MIX``), normalised.
@@ -220,18 +231,21 @@ class OracleSearchPolicy:
     """
 
     def __init__(self, k: int = 48, beam: int = 0, k2: int = 16, tilt_weight: float = 0.5, seed: int = 0,
-                 mix: dict[str, float] | None = None, overshoot: float = 0.02, k_max: int | None = None):  # fmt: skip
+                 mix: dict[str, float] | None = None, overshoot: float = 0.02, k_max: int | None = None,
+                 gap_share: float = GAP_SHARE):  # fmt: skip
         mix = dict(CANDIDATE_MIX if mix is None else mix)
         unknown = sorted(set(mix) - set(CANDIDATE_MIX))
         if unknown or not mix or any(v < 0 for v in mix.values()) or sum(mix.values()) <= 0:
             raise ValueError(f"mix: non-negative shares of {sorted(CANDIDATE_MIX)} with a positive sum, "
                              f"got {mix!r}")  # fmt: skip
         k_max = ESCALATION * k if k_max is None else k_max
-        if k < 1 or beam < 0 or k2 < 1 or tilt_weight < 0 or k_max < k:
-            raise ValueError(f"need k >= 1, beam >= 0, k2 >= 1, tilt_weight >= 0, k_max >= k; got k={k}, "
-                             f"beam={beam}, k2={k2}, tilt_weight={tilt_weight}, k_max={k_max}")  # fmt: skip
+        if k < 1 or beam < 0 or k2 < 1 or tilt_weight < 0 or k_max < k or not 0 <= gap_share <= 1:
+            raise ValueError(f"need k >= 1, beam >= 0, k2 >= 1, tilt_weight >= 0, k_max >= k, 0 <= gap_share "
+                             f"<= 1; got k={k}, beam={beam}, k2={k2}, tilt_weight={tilt_weight}, k_max={k_max}, "
+                             f"gap_share={gap_share}")  # fmt: skip
         self.k, self.beam, self.k2, self.k_max = int(k), int(beam), int(k2), int(k_max)
         self.tilt_weight = float(tilt_weight)
+        self.gap_share = float(gap_share)
         self.mix = {name: share / sum(mix.values()) for name, share in mix.items()}
         self.overshoot = float(overshoot)
         self.seed = seed
@@ -278,7 +292,7 @@ class OracleSearchPolicy:
                 first += batch
                 # escalation: no candidate of the batches so far improves on the current state
                 # (a stuck face, a fine final alignment): draw k more, up to k_max in all
-                improved = outcomes and min(o[0] for o in outcomes) < here - MIN_IMPROVEMENT
+                improved = outcomes and min(o[0] for o in outcomes) < here - self._required(here, success)
                 if improved or len(first) + self.k > self.k_max:
                     break
             if not outcomes:  # every candidate was invalid: the step will be an invalid poke
@@ -304,6 +318,13 @@ class OracleSearchPolicy:
             return self.last_search
         finally:
             physics.restore_state(root)
+
+    def _required(self, here: float, success: float) -> float:
+        """Improvement of the score (m) a batch must find for the search to stop escalating:
+        ``MIN_IMPROVEMENT``, or with ``gap_share`` > 0 that share of the way to the success
+        distance, capped at ``MAX_REQUIRED`` (near the goal a small step is not enough)."""
+        gap = max(here - success, 0.0)
+        return max(MIN_IMPROVEMENT, min(self.gap_share * gap, MAX_REQUIRED))
 
     def _expand(self, task, radius: float) -> tuple[float, int, int]:
         """Best score of ``k2`` second pokes from the current (settled) state, contact points

@@ -101,10 +101,21 @@ def test_escalation_draws_more_only_while_nothing_improves(monkeypatch):
     plain.reset(seed=2)
     assert OracleSearchPolicy(k=4, k_max=4, seed=0).search(searched).simulated_pokes <= 4
     monkeypatch.setattr(policies, "MIN_IMPROVEMENT", 1e3)  # nothing counts as an improvement
-    plan = OracleSearchPolicy(k=4, k_max=12, seed=0).search(searched)
+    plan = OracleSearchPolicy(k=4, k_max=12, gap_share=0.0, seed=0).search(searched)
     assert plan.simulated_pokes == 12 or plan.predicted_distance < searched.unwrapped.task.config.success_distance
     _same_step(searched.step(plan.action), plain.step(plan.action))
     monkeypatch.setattr(policies, "MIN_IMPROVEMENT", -1e3)  # everything improves: one batch
-    assert OracleSearchPolicy(k=4, k_max=12, seed=0).search(searched).simulated_pokes <= 4
+    assert OracleSearchPolicy(k=4, k_max=12, gap_share=0.0, seed=0).search(searched).simulated_pokes <= 4
     with pytest.raises(ValueError, match="k_max"):
         OracleSearchPolicy(k=8, k_max=4)
+    with pytest.raises(ValueError, match="gap_share"):
+        OracleSearchPolicy(gap_share=1.5)
+
+
+def test_required_improvement_near_the_goal():
+    """gap_share: far from the goal a 1 cm improvement suffices; near it, half the way to success."""
+    policy = OracleSearchPolicy(gap_share=0.5)
+    assert policy._required(0.20, 0.03) == pytest.approx(0.01)  # capped at MAX_REQUIRED
+    assert policy._required(0.036, 0.03) == pytest.approx(0.003)  # half of the 6 mm still to go
+    assert policy._required(0.0305, 0.03) == pytest.approx(1e-3)  # never below MIN_IMPROVEMENT
+    assert OracleSearchPolicy(gap_share=0.0)._required(0.20, 0.03) == pytest.approx(1e-3)
