@@ -1,10 +1,11 @@
 """Success vs env steps of the reference agents, read from their TensorBoard runs.
 
 Every run folder ``runs/{env_id}__{exp_name}__{seed}__{time}`` is one seed of one agent; the
-curves are the mean over seeds with a band of one standard deviation (min-max with 2 seeds),
-on a common grid of env steps (each run's last value is carried to the right only up to its
-own last step). Reference levels: the scripted planar pusher (0.81 on cube-planar, 0.40 on
-planar with all objects; README) and a uniformly random policy (measured by
+curves are the mean over seeds with a band of one standard deviation (min-max with fewer
+than 3 seeds), on a common grid of env steps; a run counts only up to its own last step, so
+a seed still running is averaged in as far as it has got. Reference levels: the scripted
+planar pusher (0.81 on cube-planar, 0.40 on planar with all objects; README) and a
+uniformly random policy (measured by
 ``benchmarks/learning.py --random-baseline``, or given with --random).
 
     python scripts/plot_curves.py runs --env-id PoseAlignCubePlanar-v0 --out docs/learning_cube_planar.png
@@ -52,14 +53,18 @@ def collect(root: Path, env_id: str, tag: str) -> dict[str, list[tuple[np.ndarra
 
 
 def mean_band(runs: list[tuple[np.ndarray, np.ndarray]], points: int = 100):
-    end = min(s[-1] for s, _ in runs)  # the grid stops where the shortest seed stops
+    """Mean and band over seeds on a common grid up to the longest run; at each grid step only
+    the runs that have reached it count (a seed still running is averaged in as far as it
+    has got). Band: one standard deviation with >= 3 runs there, else min-max."""
+    end = max(s[-1] for s, _ in runs)
     grid = np.linspace(min(s[0] for s, _ in runs), end, points)
     ys = np.stack([np.interp(grid, s, v) for s, v in runs])
-    mean = ys.mean(0)
-    if len(runs) >= 3:
-        lo, hi = mean - ys.std(0), mean + ys.std(0)
-    else:
-        lo, hi = ys.min(0), ys.max(0)
+    reached = np.stack([grid <= s[-1] + 1e-9 for s, _ in runs])
+    mean, lo, hi = np.empty(points), np.empty(points), np.empty(points)
+    for j in range(points):
+        y = ys[reached[:, j], j]
+        mean[j] = y.mean()
+        lo[j], hi[j] = (mean[j] - y.std(), mean[j] + y.std()) if len(y) >= 3 else (y.min(), y.max())
     return grid, mean, lo, hi
 
 
@@ -91,7 +96,9 @@ def main():
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for name, runs in sorted(curves.items()):
         grid, mean, lo, hi = mean_band(runs)
-        ax.plot(grid, mean, label=f"{name} ({len(runs)} seed{'s' * (len(runs) > 1)})")
+        full = sum(st[-1] >= grid[-1] - 1e-9 for st, _ in runs)  # seeds that reach the right end
+        partial = f", {full} to {grid[-1] / 1000:.0f}k" if full < len(runs) else ""
+        ax.plot(grid, mean, label=f"{name} ({len(runs)} seed{'s' * (len(runs) > 1)}{partial})")
         ax.fill_between(grid, lo, hi, alpha=0.2)
         print(
             f"{name}: {len(runs)} seeds, final {mean[-1]:.2f} [{lo[-1]:.2f}, {hi[-1]:.2f}] at {grid[-1]:.0f} env steps"
