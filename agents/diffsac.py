@@ -387,10 +387,14 @@ class ReplayBuffer:
 
     def state_dict(self) -> dict:
         n = len(self)
-        return dict(pos=self.pos, full=self.full,
+        return dict(size=self.size, pos=self.pos, full=self.full,
                     **{k: getattr(self, k)[:n].copy() for k in ("obs", "next_obs", "actions", "rewards", "terminations")})  # fmt: skip
 
     def load_state_dict(self, state: dict):
+        if state.get("size", self.size) != self.size:  # pos and full index a ring of the saved size
+            raise ValueError(
+                f"--buffer-size: the checkpoint's ring holds {state['size']} transitions, this one {self.size}"
+            )
         for k in ("obs", "next_obs", "actions", "rewards", "terminations"):
             getattr(self, k)[: len(state[k])] = state[k]
         self.pos, self.full = state["pos"], state["full"]
@@ -439,6 +443,10 @@ def train(args: Args) -> dict:
     resume = torch.load(args.resume, map_location="cpu", weights_only=False) if args.resume else None
     if resume is not None:
         run_name = resume["run_name"]  # continue writing into the killed run's folder
+        saved = {k: resume["args"][k] for k in (*ARCHITECTURE, "env_id", "buffer_size")}
+        if any(getattr(args, k) != v for k, v in saved.items()):  # the checkpoint's networks, task and ring
+            print(f"--resume: using the checkpoint's {saved}")
+            args = Args(**{**vars(args), **saved})
     model = None
     if args.load_model:  # the saved model fixes the architecture
         model = torch.load(args.load_model, map_location="cpu", weights_only=False)
@@ -463,7 +471,9 @@ def train(args: Args) -> dict:
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
     torch.backends.cudnn.deterministic = args.torch_deterministic
-    torch.use_deterministic_algorithms(args.torch_deterministic)
+    # warn_only: a CUDA op without a deterministic kernel warns instead of stopping the run (CPU is exact)
+    torch.use_deterministic_algorithms(args.torch_deterministic, warn_only=True)
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # deterministic cuBLAS (read at CUDA start)
     rng = np.random.default_rng(args.seed)  # warm-up actions and batch sampling (checkpointed)
     if args.torch_threads:
         torch.set_num_threads(args.torch_threads)
@@ -523,6 +533,8 @@ def train(args: Args) -> dict:
         global_step, num_updates = resume["global_step"], resume["num_updates"]
         rng.bit_generator.state = resume["numpy_rng"]
         torch.set_rng_state(resume["torch_rng"])
+        if resume.get("cuda_rng") is not None and device.type == "cuda":
+            torch.cuda.set_rng_state(resume["cuda_rng"], device)
         print(f"resumed {args.resume} at env step {global_step}, update {num_updates}")
 
     def reset_envs(step: int):
@@ -656,7 +668,8 @@ def train(args: Args) -> dict:
                             actor_optimizer=actor_optimizer.state_dict(), q_optimizer=q_optimizer.state_dict(),
                             log_alpha=log_alpha.detach().cpu(), a_optimizer=a_optimizer.state_dict(),
                             global_step=global_step, num_updates=num_updates, buffer=rb.state_dict(),
-                            numpy_rng=rng.bit_generator.state, torch_rng=torch.get_rng_state()),
+                            numpy_rng=rng.bit_generator.state, torch_rng=torch.get_rng_state(),
+                            cuda_rng=torch.cuda.get_rng_state(device) if device.type == "cuda" else None),
                        f"{run_dir}/checkpoint.pt")  # fmt: skip
 
     progress.close()

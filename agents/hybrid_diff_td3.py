@@ -158,7 +158,28 @@ def parse_args(argv: list[str] | None = None) -> Args:
     for i, a in enumerate(argv):
         if a.startswith("--preset"):
             preset = a.split("=", 1)[1] if "=" in a else argv[i + 1]
-    return tyro.cli(Args, args=argv, default=dataclasses.replace(Args(), preset=preset, **PRESETS[preset]))
+    args = tyro.cli(Args, args=argv, default=dataclasses.replace(Args(), preset=preset, **PRESETS[preset]))
+    return with_saved_args(args, argv)
+
+
+def with_saved_args(args: Args, argv: list[str]) -> Args:
+    """--resume and --load-model: the saved run's arguments become the defaults, so that the network,
+    the task and the buffer are the ones the file was written with (a bare `--load-model PATH
+    --eval-only` of a `--preset cpu` model builds the tiny net on the cube task, not the paper's on
+    PoseAlign6D-v0). A flag given on the command line still overrides its saved value (e.g.
+    `--eval-episodes 50`, or another `--env-id` to measure transfer); a `--preset` does not: the
+    saved values of the fields it would set are kept."""
+    path = args.resume or args.load_model
+    if path is None:
+        return args
+    saved = torch.load(path, map_location="cpu", weights_only=False, mmap=True)["args"]
+    fields = {f.name for f in dataclasses.fields(Args)}
+    given = {"resume", "load_model", "eval_only"}
+    for a in argv:
+        if a.startswith("--"):
+            name = a[2:].split("=", 1)[0].replace("-", "_")
+            given.add(name[3:] if name.startswith("no_") and name[3:] in fields else name)
+    return dataclasses.replace(args, **{k: v for k, v in saved.items() if k in fields and k not in given})
 
 
 # ----------------------------------------------------------------------------------- environment
@@ -313,9 +334,9 @@ def geometry(points: torch.Tensor, num_object: int, net: str, ragged: bool = Tru
         if ragged:  # the real (centre, neighbour) pairs only
             geo[f"edges{level}"] = keep.nonzero(as_tuple=True)  # (b, m, n) each (E,)
         else:  # padded to MAX_NEIGHBOURS per centre, in index order, with a validity mask
-            order = torch.argsort(
-                (~keep).to(torch.int64) * keep.shape[-1] + torch.arange(keep.shape[-1]), dim=-1
-            )[..., :MAX_NEIGHBOURS]
+            rank = torch.arange(keep.shape[-1], device=keep.device)
+            order = torch.argsort((~keep).to(torch.int64) * keep.shape[-1] + rank, dim=-1)
+            order = order[..., :MAX_NEIGHBOURS]
             geo[f"nbr{level}"], geo[f"valid{level}"] = order, keep.gather(-1, order)
         geo[f"pos{level}"] = ctr
         src = ctr
@@ -616,6 +637,7 @@ class ReplayBuffer:
         return dict(
             points=self.points[:n_obs],
             flow=self.flow[:n_obs],
+            size=self.size,
             obs_written=self.obs_written,
             start=self.start,
             end=self.end,
@@ -626,6 +648,11 @@ class ReplayBuffer:
         )
 
     def load_state_dict(self, state: dict):
+        if state.get("size", self.size) != self.size:  # the ids index rings of the saved size
+            raise ValueError(
+                f"--buffer-size: the checkpoint's buffer holds {state['size']} transitions, this run's "
+                f"{self.size}; resume with the checkpoint's size (the default without --buffer-size)"
+            )
         n_obs = len(state["points"])
         self.points[:n_obs], self.flow[:n_obs] = state["points"], state["flow"]
         for k in ("obs_id", "next_obs_id", "location", "motion", "reward", "terminated"):
@@ -817,6 +844,7 @@ def train(args: Args) -> dict:
     torch.backends.cudnn.deterministic = args.torch_deterministic
     # warn_only: a CUDA op without a deterministic kernel warns instead of stopping the run (CPU is exact)
     torch.use_deterministic_algorithms(args.torch_deterministic, warn_only=True)
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # deterministic cuBLAS (read at CUDA start)
     # deterministic mode otherwise fills every new tensor with NaN first: a third of a CPU update here
     torch.utils.deterministic.fill_uninitialized_memory = False
     rng = np.random.default_rng(args.seed)  # actions and batch sampling
@@ -891,6 +919,7 @@ def train(args: Args) -> dict:
         obs_ids = np.array([rb.add_obs(obs["points"][i], obs["goal_flow"][i]) for i in range(args.num_envs)])
     prev_done = np.zeros(args.num_envs, bool)
     losses, eval_history, episode_stats = [], [], {"success": [], "distance": []}
+    latest: dict = {}  # the newest value of every logged figure, for the progress bar
     start_time, start_step, update_time, updates_timed = time.time(), global_step, 0.0, 0
     progress = _progress(args.total_timesteps, global_step)
 
@@ -997,6 +1026,7 @@ def train(args: Args) -> dict:
                         f"{eta / 3600:.1f} h ({eta / 60:.0f} min) to go for {args.total_timesteps} env steps"
                     )
                 losses.append(record)
+                latest.update(record)
                 if num_updates % args.log_every == 0:
                     for k, v in record.items():
                         if k not in ("update", "global_step"):
@@ -1014,8 +1044,13 @@ def train(args: Args) -> dict:
                 writer.add_scalar("charts/final_distance", np.mean(episode_stats["distance"]), global_step)
                 postfix["success"] = f"{np.mean(episode_stats['success']):.2f}"
                 episode_stats = {"success": [], "distance": []}
-            if losses:
-                postfix["qf_loss"] = f"{losses[-1]['qf_loss']:.4f}"
+            for key, short in BAR_FIGURES.items():
+                if key in latest:
+                    postfix[short] = f"{latest[key]:.3g}"
+            if updates_timed:  # env and learner rates measured apart (tqdm's mixes in the warm-up)
+                env_rate = (global_step - start_step) / max(time.time() - start_time - update_time, 1e-9)
+                eta = (args.total_timesteps - global_step) * (1 / env_rate + args.utd / ups)
+                postfix["eta"] = f"{eta / 3600:.1f}h"
             progress.set_postfix(postfix)
 
         if (
@@ -1090,11 +1125,25 @@ def _log_eval(results: dict, writer, global_step: int) -> dict:
     return results
 
 
+BAR_FIGURES = {  # logged figure -> its name in the progress bar
+    "qf_loss": "qf_loss",
+    "qf1_values": "q",
+    "alpha_loc": "a_loc",
+    "alpha_m": "a_m",
+    "location_entropy": "H_loc",
+    "motion_entropy": "H_m",
+}
+
+
 def _progress(total: int, initial: int):
-    """A tqdm bar whose rate and remaining time are the honest ETA of this machine."""
+    """A tqdm bar without tqdm's remaining time: its rate mixes the fast random warm-up with training.
+    The postfix `eta` is the honest one (from the first update on; the 50th update also prints it)."""
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, mininterval=2.0)
+    bar = "{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}, {rate_fmt}{postfix}]"
+    return tqdm(
+        total=total, initial=initial, unit="step", dynamic_ncols=True, mininterval=2.0, bar_format=bar
+    )
 
 
 if __name__ == "__main__":

@@ -60,6 +60,15 @@ def random_policy_success(
     return float(np.mean(success)), float(np.mean(distance))
 
 
+def eval_episodes(env_id: str) -> int:
+    """Evaluation episodes per split: the CPU preset's 20, or one per train object where the task
+    has more (PoseAlignPlanar-v0: 32), so that every train object is evaluated."""
+    from nonprehensile_gym.objects import load_object_set
+    from nonprehensile_gym.registration import ENV_IDS
+
+    return max(20, len(load_object_set(ENV_IDS[env_id].get("object_set", "procedural44")).names("train")))
+
+
 def read_run(run: Path) -> dict:
     """Final evaluation, rates and wall time of one run folder (all its TensorBoard files).
 
@@ -157,6 +166,8 @@ def main():
                     "--checkpoint-every",
                     str(a.checkpoint_every),
                     "--save-model",
+                    "--eval-episodes",
+                    str(eval_episodes(a.env_id)),
                     *extra,
                 ]
                 if run is not None and (run / "checkpoint.pt").is_file():

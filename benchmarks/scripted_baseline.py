@@ -3,8 +3,9 @@
     python benchmarks/scripted_baseline.py --episodes 100
 
 Tasks: cube-planar (PoseAlignCubePlanar-v0), all-objects-planar (all 44 objects of
-procedural44, planar goals), and, for reference, all-objects-6d (the pusher does not flip,
-so it only solves 6D goals that need no change of resting face).
+procedural44, planar goals), for reference all-objects-6d (the pusher does not flip, so it
+only solves 6D goals that need no change of resting face), and PoseAlignPlanar-v0 by split
+(planar-train: the 32 train objects, as registered; planar-unseen-instance, -category).
 """
 
 from __future__ import annotations
@@ -21,6 +22,11 @@ TASKS = {
     "cube-planar": ("PoseAlignCubePlanar-v0", {}),
     "all-objects-planar": ("PoseAlignPlanar-v0", {"split": "all"}),
     "all-objects-6d": ("PoseAlign6D-v0", {"split": "all"}),
+    # PoseAlignPlanar-v0 as registered (the 32 train objects) and its unseen splits: the levels
+    # beside the learning curves of benchmarks/learning.py
+    "planar-train": ("PoseAlignPlanar-v0", {}),
+    "planar-unseen-instance": ("PoseAlignPlanar-v0", {"split": "unseen_instance"}),
+    "planar-unseen-category": ("PoseAlignPlanar-v0", {"split": "unseen_category"}),
 }
 
 
@@ -29,10 +35,12 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--object-set", default="procedural44")
+    parser.add_argument("--tasks", nargs="+", choices=list(TASKS), default=list(TASKS))
     args = parser.parse_args()
     print(f"scripted planar pusher, {args.episodes} episodes per task, seeds {args.seed}..")
     print(f"{'task':22s} {'success':>8s} {'final dist (m)':>15s} {'steps':>6s} {'wall (s)':>9s}")
-    for label, (env_id, kwargs) in TASKS.items():
+    for label in args.tasks:
+        env_id, kwargs = TASKS[label]
         if env_id != "PoseAlignCubePlanar-v0":
             kwargs = {**kwargs, "object_set": args.object_set}
         start = time.perf_counter()

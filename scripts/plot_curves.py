@@ -4,7 +4,7 @@ Every run folder ``runs/{env_id}__{exp_name}__{seed}__{time}`` is one seed of on
 curves are the mean over seeds with a band of one standard deviation (min-max with fewer
 than 3 seeds), on a common grid of env steps; a run counts only up to its own last step, so
 a seed still running is averaged in as far as it has got. Reference levels: the scripted
-planar pusher (0.81 on cube-planar, 0.40 on planar with all objects; README) and a
+planar pusher (0.81 on cube-planar, 0.47 on PoseAlignPlanar-v0's train objects; README) and a
 uniformly random policy (measured by
 ``benchmarks/learning.py --random-baseline``, or given with --random).
 
@@ -20,8 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-SCRIPTED = {"PoseAlignCubePlanar-v0": 0.81, "PoseAlignPlanar-v0": 0.40, "PoseAlign6D-v0": 0.12}  # README, package 0.2.0
-"""The scripted pusher's success (README, benchmarks/scripted_baseline.py --episodes 100)."""
+SCRIPTED = {"PoseAlignCubePlanar-v0": 0.81, "PoseAlignPlanar-v0": 0.47, "PoseAlign6D-v0": 0.12}  # README, package 0.2.0
+"""The scripted pusher's success on each task's train objects (README, benchmarks/scripted_baseline.py
+--episodes 100: cube-planar, planar-train and, for 6D, all-objects-6d)."""
 
 
 def read_scalars(run: Path, tag: str) -> tuple[np.ndarray, np.ndarray]:
@@ -41,14 +42,21 @@ def read_scalars(run: Path, tag: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def collect(root: Path, env_id: str, tag: str) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
-    curves = defaultdict(list)
-    for run in sorted(p for p in root.iterdir() if p.is_dir()):
+    """{agent: [(steps, values) per seed]}; of several folders of one (agent, seed), e.g. a run
+    restarted from scratch, only the newest counts (as in benchmarks/learning.py)."""
+    newest: dict[tuple[str, str], Path] = {}
+    for run in (p for p in root.iterdir() if p.is_dir()):
         parts = run.name.split("__")
-        if len(parts) < 4 or parts[0] != env_id:
+        if len(parts) < 4 or parts[0] != env_id or not parts[-1].isdigit():
             continue
+        key = (parts[1], parts[2])
+        if key not in newest or int(parts[-1]) > int(newest[key].name.split("__")[-1]):
+            newest[key] = run
+    curves = defaultdict(list)
+    for (agent, _), run in sorted(newest.items()):
         steps, values = read_scalars(run, tag)
         if len(steps):
-            curves[parts[1]].append((steps, values))
+            curves[agent].append((steps, values))
     return dict(curves)
 
 

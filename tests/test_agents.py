@@ -316,3 +316,36 @@ def test_help_lists_the_issue_fields_and_cpu_preset_overrides(name):
     ) == (1e-4, 64, 0.99, 0.005, 1_000_000, 2.0, 10_000, 400, "PoseAlign6D-v0")
     cpu = agent.parse_args(["--preset", "cpu", "--utd", "1.0"])
     assert cpu.net == "tiny" and cpu.num_points == 200 and cpu.utd == 1.0
+
+
+HYBRID_AGENTS = ["hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3"]
+
+
+@pytest.mark.parametrize("name", HYBRID_AGENTS)
+def test_saved_arguments_are_the_defaults_of_load_model_and_resume(name, tmp_path):
+    """`--load-model PATH --eval-only` of a `--preset cpu` model must build the model's network on
+    the model's task (not the paper net on PoseAlign6D-v0, which would not even load the weights);
+    a flag given on the command line still overrides the saved value."""
+    agent = load_agent(name)
+    saved = small_args(agent, num_points=48, eval_episodes=3, seed=5)
+    path = tmp_path / "model.cleanrl_model"
+    torch.save({"args": vars(saved)}, path)
+    args = agent.parse_args(["--load-model", str(path), "--eval-only", "--eval-episodes", "7", "--save-model"])
+    assert (args.net, args.num_points, args.env_id, args.seed) == ("tiny", 48, "PoseAlignCubePlanar-v0", 5)
+    assert (args.eval_episodes, args.save_model, args.eval_only) == (7, True, True)  # given: kept
+    assert args.load_model == str(path) and args.resume is None
+    args = agent.parse_args(["--resume", str(path), "--total-timesteps", "999"])
+    assert (args.resume, args.total_timesteps, args.num_points, args.utd) == (str(path), 999, 48, saved.utd)
+    assert agent.parse_args(["--net", "small"]).num_points == agent.Args().num_points  # nothing saved
+
+
+@pytest.mark.parametrize("name", ["hacman", "hysac"])
+def test_resume_refuses_a_buffer_of_another_size(name):
+    """The stored transitions index observation rings of the saved size: another size would mix up
+    next observations silently."""
+    agent = load_agent(name)
+    rb = agent.ReplayBuffer(100, N, 1, "cpu")
+    rb.add_obs(np.zeros((2 * N, 3), np.float32), np.zeros((2 * N, 3), np.float32))
+    agent.ReplayBuffer(100, N, 1, "cpu").load_state_dict(rb.state_dict())
+    with pytest.raises(ValueError, match="--buffer-size"):
+        agent.ReplayBuffer(50, N, 1, "cpu").load_state_dict(rb.state_dict())

@@ -327,3 +327,12 @@ def test_args_have_cleanrls_names_and_defaults():
             a.q_lr, a.policy_frequency, a.target_network_frequency, a.alpha, a.autotune) == (
         "Hopper-v5", 1_000_000, 1_000_000, 0.99, 0.005, 256, 5_000, 3e-4, 1e-3, 2, 1, 0.2, True)  # fmt: skip
     assert (a.policy, a.diffusion_steps, a.min_std) == ("diffusion", 5, 0.05)
+
+
+def test_resume_refuses_a_ring_of_another_size():
+    """pos and full index a ring of the saved size: another size would replay the wrong transitions."""
+    rb = diffsac.ReplayBuffer(10, 3, 1, "cpu")
+    rb.add(np.ones(3), np.ones(3), np.ones(1), 1.0, False)
+    diffsac.ReplayBuffer(10, 3, 1, "cpu").load_state_dict(rb.state_dict())
+    with pytest.raises(ValueError, match="--buffer-size"):
+        diffsac.ReplayBuffer(5, 3, 1, "cpu").load_state_dict(rb.state_dict())

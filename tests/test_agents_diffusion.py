@@ -59,6 +59,15 @@ def steps_log_density(trace):
     )
 
 
+def explicit_log_density(trace):
+    """sum_k log N(a^(k-1); mu_k, sigma_k^2) from the chain's sampled a^(k-1) and its predicted mean and
+    std, a function of the weights through all three (so autograd sees every path)."""
+    return sum(
+        (-0.5 * ((x - mean) / std) ** 2 - std.log() - 0.5 * math.log(2 * math.pi)).sum(-1)
+        for x, mean, std in zip(trace["x"][1:], trace["mean"], trace["std"])
+    )
+
+
 # ----------------------------------------------------------------------------------- the VP schedule
 @pytest.mark.parametrize("agent", [diff_hysac, diff_td3], ids=["diff_hysac", "hybrid_diff_td3"])
 @pytest.mark.parametrize("K", [2, 5, 10])
@@ -156,14 +165,20 @@ def test_chain_log_prob_has_a_gradient_because_the_std_is_learned(kind):
     params = list(m.parameters())
     grads = torch.autograd.grad(log_prob.sum(), params, allow_unused=True, retain_graph=True)
     assert sum(float(g.abs().sum()) for g in grads if g is not None) > 1e-3
-    grads = torch.autograd.grad(steps_log_density(trace).sum(), params, allow_unused=True)
+    grads = torch.autograd.grad(steps_log_density(trace).sum(), params, allow_unused=True, retain_graph=True)
     assert sum(float(g.abs().sum()) for g in grads if g is not None) > 1e-3  # through the learned std
     if kind == "diffusion":
+        # each step's log N(a^(k-1); mu_k, sigma_k^2) written as a function of the weights (through the
+        # sampled a^(k-1) and the predicted mean): the learned-std chain's has a gradient ...
+        grads = torch.autograd.grad(explicit_log_density(trace).sum(), params, allow_unused=True)
+        assert sum(float(g.abs().sum()) for g in grads if g is not None) > 1e-3
+        # ... the fixed-std chain's is connected to the weights but its gradient vanishes
         fixed = diffusion(K=5, learn_std=False)
         motion, _, trace = fixed.chain(feature, trace=True)
-        density = steps_log_density(trace)
-        # no path from the weights to the steps' log-densities at all
-        assert not density.requires_grad
+        density = explicit_log_density(trace)
+        assert density.requires_grad
+        grads = torch.autograd.grad(density.sum(), list(fixed.parameters()), allow_unused=True, retain_graph=True)
+        assert max(float(g.abs().max()) for g in grads if g is not None) < 1e-5
         # ... while the same chain's motion does depend on the weights (the Q term has its gradient)
         grads = torch.autograd.grad(motion.sum(), list(fixed.parameters()), allow_unused=True)
         assert sum(float(g.abs().sum()) for g in grads if g is not None) > 1e-3
@@ -347,3 +362,19 @@ def test_args_follow_part_one_and_the_cpu_preset(name):
     assert getattr(paper, steps) == (5 if "diff" in name else 2)
     cpu = agent.parse_args(["--preset", "cpu", f"--{steps.replace('_', '-')}", "1"])
     assert cpu.net == "tiny" and cpu.num_points == 200 and getattr(cpu, steps) == 1
+
+
+@pytest.mark.parametrize("agent", [diff_hysac, con_hysac, diff_td3, con_td3],
+                         ids=["diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3"])  # fmt: skip
+def test_paper_noise_predictor_is_diffusion_qls(agent):
+    """REFERENCE.md: the noise predictor as Diffusion-QL, a sinusoidal step embedding 16 -> 32 -> 16,
+    then 3 x 256 Mish (the paper preset), on [a^k, emb(k), the point's 128-d feature]."""
+    motion = agent.Actor("paper", N).motion
+    emb = [m for m in motion.time_mlp if isinstance(m, torch.nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in emb] == [(16, 32), (32, 16)]
+    assert motion.time_mlp[0].dim == 16 and isinstance(motion.time_mlp[2], torch.nn.Mish)
+    assert (motion.cond.in_features, motion.inp_x.in_features, motion.inp_t.in_features) == (128, 3, 16)
+    hidden = [motion.cond.out_features] + [m.out_features for m in motion.mid if isinstance(m, torch.nn.Linear)]
+    assert hidden == [256, 256, 256]
+    assert sum(isinstance(m, torch.nn.Mish) for m in motion.mid) == 3
+    assert motion.out.in_features == 256

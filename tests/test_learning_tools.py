@@ -1,0 +1,50 @@
+"""The learning benchmark's bookkeeping (benchmarks/learning.py, scripts/plot_curves.py): which run
+folders count and how many evaluation episodes a task gets. No training here."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load(path: str):
+    spec = importlib.util.spec_from_file_location(Path(path).stem, ROOT / path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+plot_curves, learning = load("scripts/plot_curves.py"), load("benchmarks/learning.py")
+
+
+def write_run(folder: Path, values: list[float]):
+    from torch.utils.tensorboard import SummaryWriter
+
+    with SummaryWriter(str(folder)) as writer:
+        for i, v in enumerate(values):
+            writer.add_scalar("eval/train_success_rate", v, (i + 1) * 5000)
+
+
+def test_only_the_newest_folder_of_a_seed_counts(tmp_path):
+    """A seed restarted from scratch leaves two folders: it is one seed, the newest, not two."""
+    write_run(tmp_path / "Env-v0__hysac__1__100", [0.1, 0.2])
+    write_run(tmp_path / "Env-v0__hysac__1__200", [0.5, 0.6, 0.7])
+    write_run(tmp_path / "Env-v0__hysac__2__150", [0.3])
+    write_run(tmp_path / "Other-v0__hysac__1__300", [0.9])
+    curves = plot_curves.collect(tmp_path, "Env-v0", "eval/train_success_rate")
+    assert list(curves) == ["hysac"] and len(curves["hysac"]) == 2
+    (steps1, values1), (steps2, values2) = curves["hysac"]
+    np.testing.assert_allclose(values1, [0.5, 0.6, 0.7], rtol=1e-6)
+    np.testing.assert_allclose(values2, [0.3], rtol=1e-6)
+    np.testing.assert_array_equal(steps1, [5000, 10000, 15000])
+
+
+def test_every_train_object_is_evaluated():
+    assert learning.eval_episodes("PoseAlignCubePlanar-v0") == 20  # one object: the preset's 20
+    assert learning.eval_episodes("PoseAlignPlanar-v0") == 32  # the 32 train objects of procedural44
