@@ -94,12 +94,39 @@ def read_run(run: Path) -> dict:
     for key, tag in (
         ("final_eval_success", "eval/train_success_rate"),
         ("final_eval_distance_m", "eval/train_final_distance"),
+        ("final_unseen_instance_success", "eval/unseen_instance_success_rate"),
+        ("final_unseen_category_success", "eval/unseen_category_success_rate"),
         ("env_steps_per_s", "charts/SPS"),
         ("updates_per_s", "charts/updates_per_second"),
     ):
         record[key] = last[tag][1] if tag in last else None
     record["env_steps"] = last["eval/train_success_rate"][0] if "eval/train_success_rate" in last else None
     return record
+
+
+def markdown_table(records: list[dict]) -> str:
+    """The README's table: one row per run (a run still going says how far it has got)."""
+    unseen = any(r.get("final_unseen_instance_success") is not None for r in records)
+    head = "| agent | seed | env steps | final success (train) |"
+    head += " unseen instance | unseen category |" if unseen else ""
+    head += " final distance | wall time | env steps/s | updates/s |"
+    rows = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in records:
+        if r["env_steps"] is None:
+            continue
+        steps = f"{r['env_steps'] / 1000:.0f}k" + ("" if r["finished"] else " (running)")
+        row = f"| {r['agent']} | {r['seed']} | {steps} | {r['final_eval_success']:.2f} |"
+        if unseen:
+            row += "".join(
+                f" {r[k]:.2f} |" if r.get(k) is not None else " - |"
+                for k in ("final_unseen_instance_success", "final_unseen_category_success")
+            )
+        row += (
+            f" {100 * r['final_eval_distance_m']:.1f} cm | {r['wall_time_s'] / 3600:.2f} h |"
+            f" {r['env_steps_per_s']:.1f} | {r['updates_per_s']:.1f} |"
+        )
+        rows.append(row)
+    return "\n".join(rows)
 
 
 def run_folder(env_id: str, agent: str, seed: int) -> Path | None:
@@ -191,6 +218,7 @@ def main():
         print(json.dumps(record), flush=True)
     summary_path.parent.mkdir(exist_ok=True)
     summary_path.write_text(json.dumps(summary, indent=1))
+    print(markdown_table(summary["runs"]))
     out = ROOT / "docs" / f"learning_{a.env_id}.png"
     subprocess.run(
         [

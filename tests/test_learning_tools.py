@@ -48,3 +48,17 @@ def test_only_the_newest_folder_of_a_seed_counts(tmp_path):
 def test_every_train_object_is_evaluated():
     assert learning.eval_episodes("PoseAlignCubePlanar-v0") == 20  # one object: the preset's 20
     assert learning.eval_episodes("PoseAlignPlanar-v0") == 32  # the 32 train objects of procedural44
+
+
+def test_markdown_table_rows():
+    run = {"agent": "hysac", "seed": 1, "finished": True, "env_steps": 50000, "final_eval_success": 0.95,
+           "final_eval_distance_m": 0.022, "wall_time_s": 8316.0, "env_steps_per_s": 6.04, "updates_per_s": 3.5}  # fmt: skip
+    running = {**run, "seed": 2, "finished": False, "env_steps": 25000}
+    table = learning.markdown_table([run, running, {**run, "seed": 3, "env_steps": None}]).splitlines()
+    assert len(table) == 4 and table[1].count("---") == 8
+    assert table[2] == "| hysac | 1 | 50k | 0.95 | 2.2 cm | 2.31 h | 6.0 | 3.5 |"
+    assert table[3].startswith("| hysac | 2 | 25k (running) | 0.95 |")
+    planar = {**run, "final_unseen_instance_success": 0.5, "final_unseen_category_success": None}
+    assert learning.markdown_table([planar]).splitlines()[2] == (
+        "| hysac | 1 | 50k | 0.95 | 0.50 | - | 2.2 cm | 2.31 h | 6.0 | 3.5 |"
+    )
