@@ -45,6 +45,8 @@ from nonprehensile_gym.arena import BIN_CENTER
 from nonprehensile_gym.objects import load_object_set
 from nonprehensile_gym.registration import ENV_IDS
 
+os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # deterministic cuBLAS (read at its first call)
+
 
 @dataclass
 class Args:
@@ -181,7 +183,7 @@ def with_saved_args(args: Args, argv: list[str]) -> Args:
     --eval-only` of a `--preset cpu` model builds the tiny net on the cube task, not the paper's on
     PoseAlign6D-v0). A flag given on the command line still overrides its saved value (e.g.
     `--eval-episodes 50`, or another `--env-id` to measure transfer); a `--preset` does not: the
-    saved values of the fields it would set are kept."""
+    saved preset and the saved values of the fields it sets are kept."""
     path = args.resume or args.load_model
     if path is None:
         return args
@@ -192,6 +194,9 @@ def with_saved_args(args: Args, argv: list[str]) -> Args:
         if a.startswith("--"):
             name = a[2:].split("=", 1)[0].replace("-", "_")
             given.add(name[3:] if name.startswith("no_") and name[3:] in fields else name)
+    given.discard("preset")  # the saved preset names the saved values
+    if unknown := sorted(set(saved) - fields):
+        print(f"{path}: saved arguments this version does not have, ignored: {unknown}")
     return dataclasses.replace(args, **{k: v for k, v in saved.items() if k in fields and k not in given})
 
 
@@ -678,31 +683,35 @@ class ReplayBuffer:
         }
 
     def state_dict(self) -> dict:
-        """The filled part only (a resumed run then continues bit for bit)."""
+        """The filled part only (a resumed run then continues bit for bit), as tensors sharing the
+        arrays' memory: torch.load(mmap=True) then reads a checkpoint's args without its buffer."""
         n_obs = min(self.obs_written, self.obs_slots)
         return dict(
-            points=self.points[:n_obs],
-            flow=self.flow[:n_obs],
+            points=torch.from_numpy(self.points[:n_obs]),
+            flow=torch.from_numpy(self.flow[:n_obs]),
             size=self.size,
+            obs_slots=self.obs_slots,
             obs_written=self.obs_written,
             start=self.start,
             end=self.end,
             **{
-                k: getattr(self, k)[: min(self.end, self.size)]
+                k: torch.from_numpy(getattr(self, k)[: min(self.end, self.size)])
                 for k in ("obs_id", "next_obs_id", "location", "motion", "reward", "terminated")
             },
         )
 
     def load_state_dict(self, state: dict):
-        if state.get("size", self.size) != self.size:  # the ids index rings of the saved size
+        saved = (state.get("size", self.size), state.get("obs_slots", self.obs_slots))
+        if saved != (self.size, self.obs_slots):  # the ids index rings of the saved sizes
             raise ValueError(
-                f"--buffer-size: the checkpoint's buffer holds {state['size']} transitions, this run's "
-                f"{self.size}; resume with the checkpoint's size (the default without --buffer-size)"
+                f"--buffer-size, --num-envs: the checkpoint's buffer has {saved[0]} transitions and "
+                f"{saved[1]} observation slots, this run's {self.size} and {self.obs_slots}; resume with "
+                "the checkpoint's (the defaults of --resume) on a machine with the memory for them"
             )
         n_obs = len(state["points"])
-        self.points[:n_obs], self.flow[:n_obs] = state["points"], state["flow"]
+        self.points[:n_obs], self.flow[:n_obs] = np.asarray(state["points"]), np.asarray(state["flow"])
         for k in ("obs_id", "next_obs_id", "location", "motion", "reward", "terminated"):
-            getattr(self, k)[: len(state[k])] = state[k]
+            getattr(self, k)[: len(state[k])] = np.asarray(state[k])
         self.obs_written, self.start, self.end = state["obs_written"], state["start"], state["end"]
 
 
@@ -903,7 +912,6 @@ def train(args: Args) -> dict:
     torch.backends.cudnn.deterministic = args.torch_deterministic
     # warn_only: a CUDA op without a deterministic kernel warns instead of stopping the run (CPU is exact)
     torch.use_deterministic_algorithms(args.torch_deterministic, warn_only=True)
-    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # deterministic cuBLAS (read at CUDA start)
     # deterministic mode otherwise fills every new tensor with NaN first: a third of a CPU update here
     torch.utils.deterministic.fill_uninitialized_memory = False
     rng = np.random.default_rng(args.seed)  # actions and batch sampling
@@ -942,6 +950,7 @@ def train(args: Args) -> dict:
 
     envs = make_vector_env(args, run_name)
     buffer_size = fit_buffer_size(args)
+    args = dataclasses.replace(args, buffer_size=buffer_size)  # the size in use, also in checkpoints
     rb = ReplayBuffer(buffer_size, N, args.num_envs, device)
     print(
         f"replay buffer: {buffer_size} transitions, up to "

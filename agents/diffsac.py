@@ -34,6 +34,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 import tyro
 
+os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # deterministic cuBLAS (read at its first call)
+
 
 @dataclass
 class Args:
@@ -473,7 +475,6 @@ def train(args: Args) -> dict:
     torch.backends.cudnn.deterministic = args.torch_deterministic
     # warn_only: a CUDA op without a deterministic kernel warns instead of stopping the run (CPU is exact)
     torch.use_deterministic_algorithms(args.torch_deterministic, warn_only=True)
-    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # deterministic cuBLAS (read at CUDA start)
     rng = np.random.default_rng(args.seed)  # warm-up actions and batch sampling (checkpointed)
     if args.torch_threads:
         torch.set_num_threads(args.torch_threads)

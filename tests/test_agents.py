@@ -336,12 +336,14 @@ def test_saved_arguments_are_the_defaults_of_load_model_and_resume(name, tmp_pat
     assert args.load_model == str(path) and args.resume is None
     args = agent.parse_args(["--resume", str(path), "--total-timesteps", "999"])
     assert (args.resume, args.total_timesteps, args.num_points, args.utd) == (str(path), 999, 48, saved.utd)
+    args = agent.parse_args(["--load-model", str(path), "--preset", "paper"])  # the saved values stay
+    assert (args.preset, args.net, args.num_points) == (saved.preset, "tiny", 48)
     assert agent.parse_args(["--net", "small"]).num_points == agent.Args().num_points  # nothing saved
 
 
 @pytest.mark.parametrize("name", ["hacman", "hysac"])
 def test_resume_refuses_a_buffer_of_another_size(name):
-    """The stored transitions index observation rings of the saved size: another size would mix up
+    """The stored transitions index observation rings of the saved sizes: other sizes would mix up
     next observations silently."""
     agent = load_agent(name)
     rb = agent.ReplayBuffer(100, N, 1, "cpu")
@@ -349,3 +351,5 @@ def test_resume_refuses_a_buffer_of_another_size(name):
     agent.ReplayBuffer(100, N, 1, "cpu").load_state_dict(rb.state_dict())
     with pytest.raises(ValueError, match="--buffer-size"):
         agent.ReplayBuffer(50, N, 1, "cpu").load_state_dict(rb.state_dict())
+    with pytest.raises(ValueError, match="--num-envs"):  # more envs: more observation slots
+        agent.ReplayBuffer(100, N, 2, "cpu").load_state_dict(rb.state_dict())
