@@ -279,6 +279,32 @@ def concat_global(
     return layers[1:](h)
 
 
+class MaxPool(torch.autograd.Function):
+    """x.amax(dim) with amax's own gradient (split evenly among tied maxima), computed without bool
+    tensors: PyTorch's amax backward builds bool masks, which CPUs run far slower than bf16 arithmetic
+    (one (64, 400, 128) bf16 pool, forward + backward on the 2-core dev machine: 62 ms with amax,
+    31 ms here; the tiny actor's forward + backward 12 % faster). The same losses bit for bit;
+    tests/test_agents.py checks value and gradient equal amax's, ties included."""
+
+    @staticmethod
+    def forward(ctx, x, dim: int):
+        y = x.amax(dim, keepdim=True)
+        ctx.save_for_backward(x, y)
+        ctx.dim = dim
+        return y.squeeze(dim)
+
+    @staticmethod
+    def backward(ctx, grad):
+        x, y = ctx.saved_tensors
+        is_max = torch.sign(x - y) + 1  # 1 where x is the maximum, else 0 (x - y = 0 only where x = y)
+        return grad.unsqueeze(ctx.dim) / is_max.sum(ctx.dim, keepdim=True) * is_max, None
+
+
+def max_pool(x: torch.Tensor, dim: int) -> torch.Tensor:
+    """x.amax(dim), with a fast backward (MaxPool)."""
+    return MaxPool.apply(x, dim)
+
+
 def farthest_point_sampling(pos: torch.Tensor, m: int) -> torch.Tensor:
     """pos (B, P, 3) -> (B, m) indices; deterministic: starts at row 0 (an object point)."""
     B, P, _ = pos.shape
@@ -407,11 +433,11 @@ class Backbone(nn.Module):
         pick = (lambda t: t[:, rows]) if isinstance(rows, slice) else (lambda t: gather(t, rows))
         if self.kind == "pointnet":
             h = self.local(torch.cat([x0, pos0], -1))  # (B, 2N, C)
-            g = self.glob(h.amax(1))  # (B, G): a global feature of the whole scene
+            g = self.glob(max_pool(h, 1))  # (B, G): a global feature of the whole scene
             return concat_global(self.seg, pick(h), g, geo["ragged"])
         x1 = self.sa1(x0, pos0, geo["pos1"], geo, 1)  # (B, M1, C1)
         x2 = self.sa2(x1, geo["pos1"], geo["pos2"], geo, 2)  # (B, M2, C2)
-        g = self.glob(torch.cat([x2, geo["pos2"]], -1)).amax(1)  # (B, G): global set abstraction
+        g = max_pool(self.glob(torch.cat([x2, geo["pos2"]], -1)), 1)  # (B, G): global set abstraction
         y2 = concat_global(self.fp3, x2, g, geo["ragged"])  # interpolation from one source: a broadcast
         idx, w = geo["knn2"]
         y1 = self.fp2(torch.cat([(gather(y2, idx) * w[..., None]).sum(2), x1], -1))

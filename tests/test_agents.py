@@ -353,3 +353,21 @@ def test_resume_refuses_a_buffer_of_another_size(name):
         agent.ReplayBuffer(50, N, 1, "cpu").load_state_dict(rb.state_dict())
     with pytest.raises(ValueError, match="--num-envs"):  # more envs: more observation slots
         agent.ReplayBuffer(100, N, 2, "cpu").load_state_dict(rb.state_dict())
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+@pytest.mark.parametrize("name", HYBRID_AGENTS)
+def test_max_pool_is_amax_with_amax_gradient_ties_included(name, dtype):
+    """The fast pool of the backbones is x.amax(dim) in value and gradient, bit for bit, also where
+    several rows tie for the maximum (the gradient is split evenly among them, as amax's)."""
+    agent = load_agent(name)
+    torch.manual_seed(0)
+    x = torch.relu(torch.randn(4, 50, 16)).to(dtype)
+    x[:, 10:13, :4] = x[:, :, :4].amax(1, keepdim=True) + 1  # a three-way tie for the maximum
+    grad = torch.randn(4, 16).to(dtype)
+    a, b = x.clone().requires_grad_(True), x.clone().requires_grad_(True)
+    ya, yb = agent.max_pool(a, 1), b.amax(1)
+    assert torch.equal(ya, yb)
+    ya.backward(grad), yb.backward(grad)
+    assert torch.equal(a.grad, b.grad)
+    assert torch.equal(a.grad[:, 10, :4], grad[:, :4] / 3)
