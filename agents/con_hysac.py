@@ -982,6 +982,10 @@ def train(args: Args) -> dict:
         f"replay buffer: {buffer_size} transitions, up to "
         f"{ReplayBuffer.bytes_needed(buffer_size, N, args.num_envs) / 1e9:.2f} GB when full"
     )
+    print(
+        f"{args.learning_starts} uniform random env steps first, then {args.utd} updates per env step; "
+        "the ETA (eta in the bar) comes with the first update"
+    )
 
     global_step, num_updates, update_credit = 0, 0, 0.0
     if resume is not None:
