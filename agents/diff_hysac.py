@@ -117,7 +117,7 @@ class Args:
     diffusion_steps: int = 5
     """K, the number of denoising steps of the motion chain (Diffusion-QL and QSM use 5 with the VP schedule)"""
     min_std: float = 0.05
-    """floor of every std that enters a log-prob (DPPO: 0.1; below 0.088 so that the target -|A| stays reachable: at the floor a step has entropy log(2 pi e)/2 + log(min_std) per dimension)"""
+    """floor of every std that enters a log-prob (DPPO: 0.1; below 0.089 so that the target -|A| stays reachable: at the floor a step has entropy log(2 pi e)/2 + log(min_std) per dimension)"""
     actor_grad_clip: float = 1.0
     """max gradient norm of the actor (Diffusion-QL): K chained steps amplify gradients (0: no clip)"""
     eval_every: int = 10_000

@@ -90,7 +90,7 @@ class Args:
     diffusion_steps: int = 5
     """K, the number of denoising steps of the diffusion policy"""
     min_std: float = 0.05
-    """floor of every denoising step's std (every std in a log-prob); < 0.088 keeps the target -|A| reachable"""
+    """floor of every denoising step's std (every std in a log-prob); < 0.089 keeps the target -|A| reachable"""
     hidden_dim: int = 256
     """width of the critics (2 ReLU layers), the Gaussian actor (2 ReLU) and the noise predictor (3 Mish)"""
     actor_grad_clip: float = 1.0

@@ -97,7 +97,7 @@ def _compiled(root_dir: str, name: str, scale: float, params: PhysicsParams) -> 
 
 def compiled_model(objects: ObjectSet, name: str, scale: float, params: PhysicsParams) -> mujoco.MjModel:
     """A fresh copy of the compiled scene model. Compilation is cached per process (the
-    first call for a key costs 0.1-1 s); the copy is the caller's to modify (friction,
+    first call for a key costs tens of ms; README: 24-101 ms); the copy is the caller's to modify (friction,
     masses), so environments never share model or state."""
     return copy.copy(_compiled(str(objects.root), name, float(scale), params))
 
