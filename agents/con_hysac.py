@@ -1030,6 +1030,13 @@ def train(args: Args) -> dict:
     start_time, start_step, update_time, updates_timed = time.time(), global_step, 0.0, 0
     progress = _progress(args.total_timesteps, global_step)
 
+    def rates() -> tuple[float, float, float]:
+        """env steps/s and updates/s, measured apart (tqdm's rate mixes in the warm-up), and the
+        seconds still to go at these rates; needs at least one timed update."""
+        env_rate = (global_step - start_step) / max(time.time() - start_time - update_time, 1e-9)
+        ups = updates_timed / update_time
+        return env_rate, ups, (args.total_timesteps - global_step) * (1 / env_rate + args.utd / ups)
+
     while global_step < args.total_timesteps:
         # ALGO LOGIC: put action logic here
         if global_step < args.learning_starts:  # uniform warm-up: any object point, any motion
@@ -1149,12 +1156,9 @@ def train(args: Args) -> dict:
                 updates_timed += 1
                 # an honest ETA: tqdm's rate so far is mostly the warm-up's (no updates)
                 if updates_timed == 50:
-                    env_rate = (global_step - start_step) / max(time.time() - start_time - update_time, 1e-9)
-                    eta = (args.total_timesteps - global_step) * (
-                        1 / env_rate + args.utd / (updates_timed / update_time)
-                    )
+                    env_rate, ups, eta = rates()
                     progress.write(
-                        f"{env_rate:.1f} env steps/s, {updates_timed / update_time:.2f} updates/s: about "
+                        f"{env_rate:.1f} env steps/s, {ups:.2f} updates/s: about "
                         f"{eta / 3600:.1f} h ({eta / 60:.0f} min) to go for {args.total_timesteps} env steps"
                     )
                 losses.append(record)
@@ -1179,10 +1183,8 @@ def train(args: Args) -> dict:
             for key, short in BAR_FIGURES.items():
                 if key in latest:
                     postfix[short] = f"{latest[key]:.3g}"
-            if updates_timed:  # env and learner rates measured apart (tqdm's mixes in the warm-up)
-                env_rate = (global_step - start_step) / max(time.time() - start_time - update_time, 1e-9)
-                eta = (args.total_timesteps - global_step) * (1 / env_rate + args.utd / ups)
-                postfix["eta"] = f"{eta / 3600:.1f}h"
+            if updates_timed:
+                postfix["eta"] = f"{rates()[2] / 3600:.1f}h"
             progress.set_postfix(postfix)
 
         if (
