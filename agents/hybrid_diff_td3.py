@@ -306,18 +306,49 @@ def max_pool(x: torch.Tensor, dim: int) -> torch.Tensor:
     return MaxPool.apply(x, dim)
 
 
+class SegmentMax(torch.autograd.Function):
+    """out[s] = max of the rows e of x (E, C) with segment[e] = s: the value and the gradient of
+    scatter_reduce(..., "amax") (the gradient split evenly among tied maxima) with the same kind of
+    backward as MaxPool: gathers and arithmetic instead of scatter_reduce's bool masks, which were a
+    third of the paper actor's forward + backward on the 2-core dev machine. Every segment must hold
+    at least one row (a ball always contains its centre). Tested equal to scatter_reduce, ties included."""
+
+    @staticmethod
+    def forward(ctx, x, segment, num_segments: int):
+        index = segment[:, None].expand_as(x)
+        out = x.new_full((num_segments, x.shape[1]), float("-inf")).scatter_reduce(0, index, x, "amax")
+        ctx.save_for_backward(x, index, out)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad):
+        x, index, out = ctx.saved_tensors
+        is_max = torch.sign(x - out.gather(0, index)) + 1  # 1 where x is its segment's maximum, else 0
+        count = torch.zeros_like(out).scatter_add_(0, index, is_max)
+        return (grad / count).gather(0, index) * is_max, None, None
+
+
+def segment_max(x: torch.Tensor, segment: torch.Tensor, num_segments: int) -> torch.Tensor:
+    """x (E, C), segment (E,) int64 in [0, num_segments) -> (num_segments, C) maxima (SegmentMax)."""
+    return SegmentMax.apply(x, segment, num_segments)
+
+
 def farthest_point_sampling(pos: torch.Tensor, m: int) -> torch.Tensor:
     """pos (B, P, 3) -> (B, m) indices; deterministic: starts at row 0 (an object point)."""
     B, P, _ = pos.shape
-    idx = torch.zeros(B, m, dtype=torch.long, device=pos.device)
+    # coordinate-major (B, 3, P): a step's squared distance is then three contiguous vector
+    # operations, not a reduction over a dimension of size 3 (5x slower on CPU); the same sum
+    # (dx^2 + dy^2) + dz^2, so the same centres
+    xyz = pos.transpose(1, 2).contiguous()
     dist = torch.full((B, P), float("inf"), device=pos.device)
-    far = torch.zeros(B, dtype=torch.long, device=pos.device)
-    rows = torch.arange(B, device=pos.device)
-    for j in range(m):
-        idx[:, j] = far
-        dist = torch.minimum(dist, ((pos - pos[rows, far][:, None]) ** 2).sum(-1))
-        far = dist.argmax(-1)
-    return idx
+    far = torch.zeros(B, 1, 1, dtype=torch.long, device=pos.device)
+    chosen = []
+    for _ in range(m):
+        chosen.append(far.view(B))
+        d = (xyz - xyz.gather(2, far.expand(B, 3, 1))).square()  # (B, 3, P)
+        dist = torch.minimum(dist, d[:, 0] + d[:, 1] + d[:, 2])
+        far = dist.argmax(-1).view(B, 1, 1)
+    return torch.stack(chosen, 1)
 
 
 def gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -326,17 +357,26 @@ def gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return x[torch.arange(B, device=x.device).view(B, *([1] * (idx.dim() - 1))), idx]
 
 
-def ball_query(ctr: torch.Tensor, src: torch.Tensor, radius: float) -> torch.Tensor:
-    """(B, M, P) bool: the first MAX_NEIGHBOURS source points (in index order) within radius of
-    each centre (as torch_geometric's radius(); a centre always contains itself)."""
-    within = torch.cdist(ctr, src) ** 2 <= radius**2
-    return within & (within.cumsum(-1) <= MAX_NEIGHBOURS)
+def ball_query(ctr: torch.Tensor, src: torch.Tensor, radius: float) -> tuple[torch.Tensor, ...]:
+    """ctr (B, M, 3), src (B, P, 3) -> edges (b, m, n), each (E,) int64, sorted by (b, m, n): the
+    first MAX_NEIGHBOURS source points n (in index order) within radius of each centre m (as
+    torch_geometric's radius(); a centre always contains itself). The cap is applied to the E edges,
+    not to a (B, M, P) mask: bool tensor operations are slow on CPU, and the cap rarely binds."""
+    b, m, n = (torch.cdist(ctr, src) <= radius).nonzero(as_tuple=True)
+    segment = b * ctr.shape[1] + m
+    count = torch.bincount(segment, minlength=ctr.shape[0] * ctr.shape[1])
+    if count.max() <= MAX_NEIGHBOURS:
+        return b, m, n
+    start = count.cumsum(0) - count  # the first edge of each segment (the edges are sorted)
+    rank = torch.arange(len(segment), device=segment.device) - start[segment]
+    keep = rank < MAX_NEIGHBOURS
+    return b[keep], m[keep], n[keep]
 
 
 def knn_weights(dst: torch.Tensor, src: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Inverse squared-distance weights of the k nearest sources: idx, w (B, D, k), w sums to 1."""
-    d2, idx = (torch.cdist(dst, src) ** 2).topk(k, dim=-1, largest=False)
-    w = 1.0 / d2.clamp_min(1e-16)
+    d, idx = torch.cdist(dst, src).topk(k, dim=-1, largest=False)
+    w = 1.0 / d.square().clamp_min(1e-16)
     return idx, w / w.sum(-1, keepdim=True)
 
 
@@ -361,10 +401,12 @@ def geometry(points: torch.Tensor, num_object: int, net: str, ragged: bool = Tru
     for level, (ratio, radius) in enumerate(zip(SA_RATIOS, SA_RADII), start=1):
         centres = farthest_point_sampling(src, max(1, round(ratio * src.shape[1])))
         ctr = gather(src, centres)
-        keep = ball_query(ctr, src, radius)
+        edges = ball_query(ctr, src, radius)
         if ragged:  # the real (centre, neighbour) pairs only
-            geo[f"edges{level}"] = keep.nonzero(as_tuple=True)  # (b, m, n) each (E,)
+            geo[f"edges{level}"] = edges  # (b, m, n) each (E,)
         else:  # padded to MAX_NEIGHBOURS per centre, in index order, with a validity mask
+            keep = torch.zeros(*ctr.shape[:2], src.shape[1], dtype=torch.bool, device=src.device)
+            keep[edges] = True
             rank = torch.arange(keep.shape[-1], device=keep.device)
             order = torch.argsort((~keep).to(torch.int64) * keep.shape[-1] + rank, dim=-1)
             order = order[..., :MAX_NEIGHBOURS]
@@ -389,9 +431,7 @@ class SetAbstraction(nn.Module):
         if geo["ragged"]:
             b, m, n = geo[f"edges{level}"]
             msg = self.mlp(torch.cat([x[b, n], pos_src[b, n] - pos_ctr[b, m]], -1))  # (E, C)
-            out = torch.full((B * M, msg.shape[-1]), float("-inf"), dtype=msg.dtype, device=msg.device)
-            out = out.scatter_reduce(0, (b * M + m)[:, None].expand_as(msg), msg, "amax")
-            return out.view(B, M, -1)
+            return segment_max(msg, b * M + m, B * M).view(B, M, -1)
         nbr, valid = geo[f"nbr{level}"], geo[f"valid{level}"]
         msg = self.mlp(torch.cat([gather(x, nbr), gather(pos_src, nbr) - pos_ctr[:, :, None]], -1))
         return msg.masked_fill(~valid[..., None], float("-inf")).amax(2)  # (B, M, C)

@@ -371,3 +371,60 @@ def test_max_pool_is_amax_with_amax_gradient_ties_included(name, dtype):
     ya.backward(grad), yb.backward(grad)
     assert torch.equal(a.grad, b.grad)
     assert torch.equal(a.grad[:, 10, :4], grad[:, :4] / 3)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+@pytest.mark.parametrize("name", HYBRID_AGENTS)
+def test_segment_max_is_scatter_reduce_amax_with_its_gradient_ties_included(name, dtype):
+    """The set-abstraction pool over a ball's neighbours (ragged edges) is scatter_reduce(amax) in
+    value and gradient, bit for bit, also where several neighbours tie for a segment's maximum."""
+    agent = load_agent(name)
+    torch.manual_seed(0)
+    segment = torch.sort(torch.randint(0, 7, (60,)))[0]
+    segment[:7] = torch.arange(7)  # every segment holds at least one row, as every ball its centre
+    segment = torch.sort(segment)[0]
+    x = torch.relu(torch.randn(60, 16)).to(dtype)
+    first = (segment == 3).nonzero()[0, 0]
+    x[first : first + 2, :4] = x[segment == 3, :4].amax(0) + 1  # a tie for segment 3's maximum
+    grad = torch.randn(7, 16).to(dtype)
+    a, b = x.clone().requires_grad_(True), x.clone().requires_grad_(True)
+    ya = agent.segment_max(a, segment, 7)
+    index = segment[:, None].expand_as(b)
+    yb = torch.full((7, 16), float("-inf"), dtype=dtype).scatter_reduce(0, index, b, "amax")
+    assert torch.equal(ya, yb)
+    ya.backward(grad), yb.backward(grad)
+    assert torch.equal(a.grad, b.grad)
+    assert torch.equal(a.grad[first, :4], grad[3, :4] / 2)
+
+
+@pytest.mark.parametrize("name", HYBRID_AGENTS)
+def test_ball_query_is_the_first_max_neighbours_within_the_radius(name):
+    """The edge-list ball query equals its definition on a (B, M, P) mask, the first MAX_NEIGHBOURS
+    source points in index order within the radius, also where the cap binds (a dense cluster)."""
+    agent = load_agent(name)
+    torch.manual_seed(0)
+    src = torch.rand(3, 300, 3)
+    src[1, 50:200] = src[1, 0] + 0.01 * torch.randn(150, 3)  # 151 points within 0.1 of point 0
+    ctr = agent.gather(src, agent.farthest_point_sampling(src, 40))
+    within = torch.cdist(ctr, src) <= 0.1
+    keep = within & (within.cumsum(-1) <= agent.MAX_NEIGHBOURS)
+    b, m, n = agent.ball_query(ctr, src, 0.1)
+    assert (torch.bincount(b * 40 + m).max() == agent.MAX_NEIGHBOURS) and within.sum(-1).max() > 100
+    for got, want in zip((b, m, n), keep.nonzero(as_tuple=True)):
+        assert torch.equal(got, want)
+
+
+@pytest.mark.parametrize("name", HYBRID_AGENTS)
+def test_farthest_point_sampling_follows_its_definition(name):
+    """Each centre is the point farthest from the centres before it (squared distance written as
+    ((p - c) ** 2).sum(-1)); the first is row 0."""
+    agent = load_agent(name)
+    torch.manual_seed(0)
+    pos = torch.rand(4, 120, 3)
+    got = agent.farthest_point_sampling(pos, 30)
+    dist = torch.full((4, 120), float("inf"))
+    far = torch.zeros(4, dtype=torch.long)
+    for j in range(30):
+        assert torch.equal(got[:, j], far)
+        dist = torch.minimum(dist, ((pos - pos[torch.arange(4), far][:, None]) ** 2).sum(-1))
+        far = dist.argmax(-1)
