@@ -60,13 +60,20 @@ def random_policy_success(
     return float(np.mean(success)), float(np.mean(distance))
 
 
-def eval_episodes(env_id: str) -> int:
+def eval_episodes(env_id: str, extra: list[str] = ()) -> int:
     """Evaluation episodes per split: the CPU preset's 20, or one per train object where the task
-    has more (PoseAlignPlanar-v0: 32), so that every train object is evaluated."""
+    has more (PoseAlignPlanar-v0: 32), so that every train object is evaluated. The object set is
+    the task's, or the one an ``--object-set`` among the agent's extra arguments names."""
     from nonprehensile_gym.objects import load_object_set
     from nonprehensile_gym.registration import ENV_IDS
 
-    return max(20, len(load_object_set(ENV_IDS[env_id].get("object_set", "procedural44")).names("train")))
+    object_set = ENV_IDS[env_id].get("object_set", "procedural44")
+    for i, arg in enumerate(extra):
+        if arg == "--object-set" and i + 1 < len(extra):
+            object_set = extra[i + 1]
+        elif arg.startswith("--object-set="):
+            object_set = arg.split("=", 1)[1]
+    return max(20, len(load_object_set(object_set).names("train")))
 
 
 def read_run(run: Path) -> dict:
@@ -194,7 +201,7 @@ def main():
                     str(a.checkpoint_every),
                     "--save-model",
                     "--eval-episodes",
-                    str(eval_episodes(a.env_id)),
+                    str(eval_episodes(a.env_id, extra)),
                     *extra,
                 ]
                 if run is not None and (run / "checkpoint.pt").is_file():

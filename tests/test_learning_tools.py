@@ -48,6 +48,8 @@ def test_only_the_newest_folder_of_a_seed_counts(tmp_path):
 def test_every_train_object_is_evaluated():
     assert learning.eval_episodes("PoseAlignCubePlanar-v0") == 20  # one object: the preset's 20
     assert learning.eval_episodes("PoseAlignPlanar-v0") == 32  # the 32 train objects of procedural44
+    assert learning.eval_episodes("PoseAlignCubePlanar-v0", ["--object-set", "procedural44"]) == 32
+    assert learning.eval_episodes("PoseAlignPlanar-v0", ["--seed", "1", "--object-set=cube"]) == 20
 
 
 def test_markdown_table_rows():
