@@ -136,3 +136,12 @@ def train_resume_reload(agent, name: str, tmp_path: Path, checkpoint_every: int,
     assert all(0.0 < d < 1.0 for d in results["train"]["distance"])
     return full, results
 
+
+
+def assert_same_seed_same_losses(agent):
+    """Two runs of one seed give identical losses, update by update; another seed does not."""
+    args = small_args(agent, total_timesteps=100, learning_starts=50, utd=0.2)
+    first, second = agent.train(args)["losses"], agent.train(args)["losses"]
+    assert len(first) >= 8 and first == second
+    other = agent.train(dataclasses.replace(args, seed=2))["losses"]
+    assert other[0]["qf_loss"] != first[0]["qf_loss"]

@@ -14,7 +14,13 @@ import numpy as np
 import pytest
 import torch
 import torch.distributions as D
-from conftest import AGENT_TEST_POINTS, load_agent, small_args, train_resume_reload
+from conftest import (
+    AGENT_TEST_POINTS,
+    assert_same_seed_same_losses,
+    load_agent,
+    small_args,
+    train_resume_reload,
+)
 
 import nonprehensile_gym  # noqa: F401
 
@@ -255,13 +261,8 @@ def test_trains_saves_resumes_reloads_and_evaluates(name, tmp_path, monkeypatch)
 
 @pytest.mark.parametrize("name", ["hacman", "hysac"])
 def test_same_seed_gives_identical_first_losses(name, tmp_path, monkeypatch):
-    agent = load_agent(name)
     monkeypatch.chdir(tmp_path)
-    args = small_args(agent, total_timesteps=100, learning_starts=50, utd=0.2)
-    first, second = agent.train(args)["losses"], agent.train(args)["losses"]
-    assert len(first) >= 8 and first == second
-    other = agent.train(dataclasses.replace(args, seed=2))["losses"]
-    assert other[0]["qf_loss"] != first[0]["qf_loss"]
+    assert_same_seed_same_losses(load_agent(name))
 
 
 @pytest.mark.parametrize("name", ["hacman", "hysac"])
