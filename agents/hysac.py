@@ -336,8 +336,8 @@ def farthest_point_sampling(pos: torch.Tensor, m: int) -> torch.Tensor:
     """pos (B, P, 3) -> (B, m) indices; deterministic: starts at row 0 (an object point)."""
     B, P, _ = pos.shape
     # coordinate-major (B, 3, P): a step's squared distance is then three contiguous vector
-    # operations, not a reduction over a dimension of size 3 (5x slower on CPU); the same sum
-    # (dx^2 + dy^2) + dz^2, so the same centres
+    # operations, not a reduction over a dimension of size 3 (the sampling is 2-4x faster on
+    # CPU); the same sum (dx^2 + dy^2) + dz^2, so the same centres
     xyz = pos.transpose(1, 2).contiguous()
     dist = torch.full((B, P), float("inf"), device=pos.device)
     far = torch.zeros(B, 1, 1, dtype=torch.long, device=pos.device)
