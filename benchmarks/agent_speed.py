@@ -24,7 +24,9 @@ import dataclasses
 import importlib.util
 import io
 import itertools
+import os
 import sys
+import tempfile
 from pathlib import Path
 
 import torch
@@ -69,7 +71,15 @@ def updates_per_second(
         bf16=bf16,
         policy_frequency=policy_frequency or agent.Args().policy_frequency,
     )
-    return agent.train(args)["updates_per_second"]
+    # in a scratch folder: train() writes runs/{run_name}, and a speed sample in the project's runs/
+    # would become the newest folder of its (agent, seed), the one learning.py --collect reads
+    cwd = os.getcwd()
+    with tempfile.TemporaryDirectory() as scratch:
+        os.chdir(scratch)
+        try:
+            return agent.train(args)["updates_per_second"]
+        finally:
+            os.chdir(cwd)
 
 
 def steady_updates_per_second(agent, updates: int, **kwargs) -> float:
@@ -121,15 +131,15 @@ def main():
     for threads, precision, (name, agent), net, n in configs:
         params = sum(p.numel() for p in agent.Backbone(net, n).parameters())
         k = max(4, a.updates // 4) if net == "paper" and not a.cuda else a.updates
-        kwargs = dict(
-            net=net,
-            n=n,
-            batch=a.batch_size,
-            cuda=a.cuda,
-            threads=threads,
-            bf16=precision == "bf16",
-            policy_frequency=a.policy_frequency,
-        )
+        kwargs = {
+            "net": net,
+            "n": n,
+            "batch": a.batch_size,
+            "cuda": a.cuda,
+            "threads": threads,
+            "bf16": precision == "bf16",
+            "policy_frequency": a.policy_frequency,
+        }
         with contextlib.redirect_stdout(io.StringIO()):  # the agent's own prints
             if a.steady:
                 ups = steady_updates_per_second(agent, k, **kwargs)

@@ -1,5 +1,6 @@
 """The learning benchmark's bookkeeping (benchmarks/learning.py, scripts/plot_curves.py): which run
-folders count and how many evaluation episodes a task gets. No training here."""
+folders count and how many evaluation episodes a task gets; and that the speed benchmark's short
+training samples (benchmarks/agent_speed.py) stay out of the project's runs/."""
 
 from __future__ import annotations
 
@@ -64,3 +65,14 @@ def test_markdown_table_rows():
     assert learning.markdown_table([planar]).splitlines()[2] == (
         "| hysac | 1 | 50k | 0.95 | 0.50 | - | 2.2 cm | 2.31 h | 6.0 | 3.5 |"
     )
+
+
+def test_speed_samples_do_not_write_into_runs(tmp_path, monkeypatch):
+    """A speed sample trains in a scratch folder: in runs/ it would become the newest folder of its
+    (agent, seed), the one that learning.py --collect reads and that decides what is finished."""
+    agent_speed = load("benchmarks/agent_speed.py")
+    monkeypatch.chdir(tmp_path)
+    ups = agent_speed.updates_per_second(
+        agent_speed.load_agent("hacman"), "tiny", 32, 8, False, 4, 1, False, policy_frequency=2
+    )
+    assert ups > 0 and not (tmp_path / "runs").exists() and Path.cwd() == tmp_path
