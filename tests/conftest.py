@@ -137,7 +137,6 @@ def train_resume_reload(agent, name: str, tmp_path: Path, checkpoint_every: int,
     return full, results
 
 
-
 def assert_same_seed_same_losses(agent):
     """Two runs of one seed give identical losses, update by update; another seed does not."""
     args = small_args(agent, total_timesteps=100, learning_starts=50, utd=0.2)
