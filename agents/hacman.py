@@ -519,6 +519,10 @@ class TwinCritic(nn.Module):
         h = torch.cat([feature, motion], -1)
         return self.q1(h).squeeze(-1), self.q2(h).squeeze(-1)
 
+    def q1_map(self, feature, motion):
+        """Q1 alone (...): HybridTD3's location rule and actor loss read Q1 only (as TD3's)."""
+        return self.q1(torch.cat([feature, motion], -1)).squeeze(-1)
+
 
 # ----------------------------------------------------------------------------------- replay buffer
 class ReplayBuffer:
@@ -683,7 +687,7 @@ def act(actor, critic, points, flow, args: Args, rng: np.random.Generator | None
     geo = geometry(points, args.num_points, args.net)
     with torch.autocast(points.device.type, dtype=torch.bfloat16, enabled=args.bf16):
         motion = actor(points, flow, geo)  # (B, N, 3): the actor map, no exploration noise (as HACMan)
-        q1, _ = critic.heads(critic.backbone(points, flow, geo), motion)  # (B, N)
+        q1 = critic.q1_map(critic.backbone(points, flow, geo), motion)  # (B, N)
     if rng is None:
         location = q1.argmax(-1)
     else:
@@ -972,7 +976,7 @@ def train(args: Args) -> dict:
                     with torch.no_grad(), amp():  # the critic backbone does not depend on the actor
                         q_feature = qf.backbone(points, flow, geo)
                     with amp():
-                        qf1_pi, _ = qf.heads(q_feature, actor(points, flow, geo))  # (B, N)
+                        qf1_pi = qf.q1_map(q_feature, actor(points, flow, geo))  # (B, N)
                     actor_loss, weights = hacman_actor_loss(qf1_pi, args.temperature)
                     actor_optimizer.zero_grad()
                     actor_loss.backward(inputs=list(actor.parameters()))  # not into the critic's weights

@@ -616,6 +616,10 @@ class TwinCritic(nn.Module):
         h = torch.cat([feature, motion], -1)
         return self.q1(h).squeeze(-1), self.q2(h).squeeze(-1)
 
+    def q1_map(self, feature, motion):
+        """Q1 alone (...): HybridTD3's location rule and actor loss read Q1 only (as TD3's)."""
+        return self.q1(torch.cat([feature, motion], -1)).squeeze(-1)
+
 
 # ----------------------------------------------------------------------------------- replay buffer
 class ReplayBuffer:
@@ -782,7 +786,7 @@ def act(actor, critic, points, flow, args: Args, rng: np.random.Generator | None
         # (B, N, 3): the actor map by the sampler at every point (the critic map needs all), no added
         # exploration noise (as HACMan): the sampler's random noise is the policy's own randomness
         motion = actor(points, flow, geo, deterministic=rng is None)
-        q1, _ = critic.heads(critic.backbone(points, flow, geo), motion)  # (B, N)
+        q1 = critic.q1_map(critic.backbone(points, flow, geo), motion)  # (B, N)
     if rng is None:
         location = q1.argmax(-1)
     else:
@@ -1072,7 +1076,7 @@ def train(args: Args) -> dict:
                         q_feature = qf.backbone(points, flow, geo)
                     with amp():
                         # a_i through the whole sampler at every point: -dQ1/da da/dtheta reaches every step
-                        qf1_pi, _ = qf.heads(q_feature, actor(points, flow, geo))  # (B, N)
+                        qf1_pi = qf.q1_map(q_feature, actor(points, flow, geo))  # (B, N)
                     actor_loss, weights = hacman_actor_loss(qf1_pi, args.temperature)
                     actor_optimizer.zero_grad()
                     actor_loss.backward(inputs=list(actor.parameters()))  # not into the critic's weights

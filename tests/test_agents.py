@@ -429,3 +429,14 @@ def test_farthest_point_sampling_follows_its_definition(name):
         assert torch.equal(got[:, j], far)
         dist = torch.minimum(dist, ((pos - pos[torch.arange(4), far][:, None]) ** 2).sum(-1))
         far = dist.argmax(-1)
+
+
+@pytest.mark.parametrize("name", ["hacman", "hybrid_diff_td3", "hybrid_con_td3"])
+def test_q1_map_is_the_first_critic_head(name):
+    """HybridTD3's location rule and actor loss read Q1 alone: q1_map skips the Q2 head and
+    gives Q1 of heads() bit for bit."""
+    agent = load_agent(name)
+    torch.manual_seed(0)
+    critic = agent.TwinCritic("tiny", N)
+    feature, motion = torch.randn(2, N, critic.backbone.feature_dim), torch.rand(2, N, 3) * 2 - 1
+    assert torch.equal(critic.q1_map(feature, motion), critic.heads(feature, motion)[0])
