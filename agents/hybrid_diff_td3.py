@@ -99,6 +99,8 @@ class Args:
     """network preset: paper (PointNet++, 128-d), small (a quarter of the widths), tiny (PointNet)"""
     temperature: float = 0.1
     """T of the location distribution softmax(Q1 / T)"""
+    location_weight_grad: bool = False
+    """differentiate the actor loss through softmax(Q1 / T) too, as HACMan's code does (see hacman_actor_loss)"""
     location_epsilon: float = 0.1
     """probability of a uniformly random location while training"""
     policy_noise: float = 0.2
@@ -880,11 +882,20 @@ def td_target(reward, terminated, min_qf_next, gamma: float, temperature: float)
     return (reward + gamma * (1.0 - terminated) * next_v).clamp(-20.0, 0.0)
 
 
-def hacman_actor_loss(qf1_pi: torch.Tensor, temperature: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """Actor loss -mean_batch sum_i softmax_i(Q1_i / T) Q1_i, qf1_pi (B, N) = Q1(s, i, pi(s)_i).
-    The location weights are the critic's judgement of where to poke and are held fixed (detached):
-    the actor improves the motions, most where the location rule would poke. Returns loss, weights."""
-    weights = F.softmax(qf1_pi.detach() / temperature, -1)
+def hacman_actor_loss(
+    qf1_pi: torch.Tensor, temperature: float, weight_grad: bool = False
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Actor loss -mean_batch sum_i w_i Q1_i, w = softmax(Q1 / T), qf1_pi (B, N) = Q1(s, i, pi(s)_i).
+    Returns loss, weights.
+
+    By default the weights are held fixed (detached): they are the location rule's, not the actor's,
+    so dloss/dQ1_i = -w_i and every point's motion improves, most where the rule would poke.
+    weight_grad=True differentiates through them as HACMan's code does (hacman_td3.py, get_actor_loss):
+    dloss/dQ1_i = -w_i (1 + (Q1_i - V) / T), V = sum_j w_j Q1_j, which is positive wherever
+    Q1_i < V - T: the actor is then pushed to LOWER the value of the motions at the points the rule
+    rates below average, to sharpen a softmax it does not own. The default is the one we think right;
+    the switch reproduces HACMan."""
+    weights = F.softmax((qf1_pi if weight_grad else qf1_pi.detach()) / temperature, -1)
     return -(weights * qf1_pi).sum(-1).mean(), weights
 
 
@@ -1085,7 +1096,7 @@ def train(args: Args) -> dict:
                     with amp():
                         # a_i through the whole chain at every point: -dQ1/da^0 da^0/dtheta reaches every step
                         qf1_pi = qf.q1_map(q_feature, actor(points, flow, geo))  # (B, N)
-                    actor_loss, weights = hacman_actor_loss(qf1_pi, args.temperature)
+                    actor_loss, weights = hacman_actor_loss(qf1_pi, args.temperature, args.location_weight_grad)
                     actor_optimizer.zero_grad()
                     actor_loss.backward(inputs=list(actor.parameters()))  # not into the critic's weights
                     if args.actor_grad_clip > 0:  # K chained steps amplify gradients (Diffusion-QL clips)

@@ -170,6 +170,14 @@ def test_hacman_target_equals_its_formula_on_a_hand_built_example():
     loss.backward()
     torch.testing.assert_close(loss, torch.tensor((1 + 2 * e) / (1 + e)))
     torch.testing.assert_close(q1.grad, -weights)
+    # HACMan's code differentiates through the weights too: dloss/dQ_i = -w_i (1 + (Q_i - V) / T),
+    # positive (Q pushed down) at the point more than T below V
+    q1 = torch.tensor([[-1.0, -1.05, -1.5]], requires_grad=True)
+    loss, weights = hacman.hacman_actor_loss(q1, 0.1, weight_grad=True)
+    loss.backward()
+    v = (weights * q1).sum()
+    torch.testing.assert_close(q1.grad, -weights * (1 + (q1 - v) / 0.1))
+    assert q1.grad[0, 2] > 0 > q1.grad[0, 0]
     # target policy smoothing stays in the action box and within the noise clip of the target actor
     a = torch.rand(64, 8, 3) * 2 - 1
     smoothed = hacman.smoothed_target_motion(a, 0.2, 0.5)
