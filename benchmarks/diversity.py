@@ -20,6 +20,12 @@ env id and point count):
   construction unless it saturates at the box's faces;
 - **joint motion spread**: the mean pairwise distance of the motions of the sampled
   (location, motion) pairs.
+- **the motion's entropy at i***, two ways: the policy's own estimate -mean log pi of its
+  samples (exact for HySAC's tanh-Gaussian; for a chain the log-likelihood of the sampled path,
+  summed over the steps, which steps whose noise later steps erase can inflate) and a
+  density-free Kozachenko-Leonenko kNN estimate from the same samples (``knn_entropy``). Where
+  the two agree the estimate the temperature is tuned on measures the motion; where the chain's
+  is larger, it does not.
 
 Over ``--rollouts`` seeded rollouts from one fixed start and goal (``reset(seed=--rollout-seed)``
 each time; the policy's sampling seeded per rollout with ``torch.manual_seed(r)``), each poke
@@ -42,6 +48,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -102,17 +109,42 @@ def location_logits(name: str, module, args, actor, points, flow) -> torch.Tenso
 
 
 @torch.no_grad()
-def motions_at(name: str, module, args, actor, points, flow, location: int, samples: int) -> np.ndarray:
-    """(samples, 3) motions sampled from pi_m(. | s, location) for one state (points (1, 2N, 4))."""
+def motions_at(name: str, module, args, actor, points, flow, location: int, samples: int):
+    """``samples`` motions (samples, 3) from pi_m(. | s, location) for one state (points (1, 2N, 3)),
+    and the policy's own log-density of each (samples,): HySAC's exact tanh-Gaussian log pi_m(a); the
+    chains' log-likelihood of the sampled path (the full sum over the steps, not the agents' / K)."""
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
         out = actor(points, flow, module.geometry(points, args.num_points, args.net))
         if name == "hysac":
             mean, log_std = out[1][0, location].float(), out[2][0, location].float()
-            motion = module.sample_motion(mean.expand(samples, 3), log_std.expand(samples, 3))[0]
+            motion, log_prob = module.sample_motion(mean.expand(samples, 3), log_std.expand(samples, 3))
         else:
             feature = out[1][0, location]
-            motion = actor.motion.chain(feature.expand(samples, feature.shape[-1]), False)[0]
-    return motion.float().numpy()
+            motion, log_prob, _ = actor.motion.chain(feature.expand(samples, feature.shape[-1]), False)
+    return motion.float().numpy(), log_prob.float().numpy()
+
+
+def _digamma(m: int) -> float:
+    """psi(m) of a positive integer: -gamma + sum_{j < m} 1 / j."""
+    return -np.euler_gamma + sum(1.0 / j for j in range(1, m))
+
+
+def knn_entropy(x: np.ndarray, k: int = 3) -> float:
+    """Kozachenko-Leonenko estimate (nats) of the differential entropy of the density that the
+    samples x (n, d) came from: psi(n) - psi(k) + log V_d + (d / n) sum_i log eps_i, with eps_i the
+    distance of sample i to its k-th nearest other sample and V_d the volume of the unit d-ball. It
+    needs no density, so it measures a diffusion policy's executed motions as it does a Gaussian's.
+    It over-estimates near hard boundaries (uniform on [-1, 1]^3: +0.11 nats with 2000 samples, k = 3),
+    so a motion saturated at the box's faces reads a little high. Distances are floored at 1e-9
+    (samples that coincide)."""
+    n, d = x.shape
+    if not 1 <= k < n:
+        raise ValueError(f"k: must be in 1..{n - 1} for {n} samples, got {k}")
+    dist = np.linalg.norm(x[:, None].astype(np.float64) - x[None], axis=-1)
+    np.fill_diagonal(dist, np.inf)
+    eps = np.maximum(np.sort(dist, axis=1)[:, k - 1], 1e-9)
+    log_ball = 0.5 * d * np.log(np.pi) - math.lgamma(0.5 * d + 1)
+    return float(_digamma(n) - _digamma(k) + log_ball + d * np.log(eps).mean())
 
 
 def mean_pairwise_distance(x: np.ndarray) -> float:
@@ -172,7 +204,7 @@ def state_metrics(policy, env, seed: int, samples: int, bandwidth: float, min_sh
     location, motion = module.act(actor, *batch, args, deterministic=False)
     contact = obs["points"][location, :3]
     best = int(logits.argmax())
-    at_best = motions_at(name, module, args, actor, points, flow, best, samples)
+    at_best, log_prob = motions_at(name, module, args, actor, points, flow, best, samples)
     return {
         "location_entropy_nats": entropy,
         "location_entropy_max_nats": float(np.log(n)),
@@ -182,6 +214,10 @@ def state_metrics(policy, env, seed: int, samples: int, bandwidth: float, min_sh
         "motion_modes_at_best": mean_shift_modes(at_best, bandwidth, min_share),
         "motion_pairwise_at_best": mean_pairwise_distance(at_best),
         "motion_pairwise_joint": mean_pairwise_distance(motion),
+        # the entropy of the motion at i*: the policy's own estimate (exact for HySAC; for a chain the
+        # path's, which later steps can make larger than the motion's) against a density-free one
+        "motion_entropy_own_at_best": float(-log_prob.mean()),
+        "motion_entropy_knn_at_best": knn_entropy(at_best),
     }
 
 
@@ -235,9 +271,10 @@ def main(argv=None) -> int:
     results = {}
     print(
         "| model | H(loc) nats (max) | eff. points | distinct points | contact spread m | motion modes "
-        "| motion spread at i* | joint motion spread | rollout success | push/flip seqs | region seqs |"
+        "| motion spread at i* | H(motion) at i*: own estimate / kNN | joint motion spread | rollout success "
+        "| push/flip seqs | region seqs |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for path in a.models:
         policy = load_policy(path)
         name, module, args, _ = policy
@@ -251,7 +288,8 @@ def main(argv=None) -> int:
             f"| {name} ({Path(path).parent.name}) | {mean['location_entropy_nats']:.2f} "
             f"({mean['location_entropy_max_nats']:.2f}) | {mean['effective_points']:.1f} | "
             f"{mean['distinct_points']:.1f} | {mean['contact_pairwise_m']:.3f} | {mean['motion_modes_at_best']:.2f} | "
-            f"{mean['motion_pairwise_at_best']:.3f} | {mean['motion_pairwise_joint']:.3f} | "
+            f"{mean['motion_pairwise_at_best']:.3f} | {mean['motion_entropy_own_at_best']:.2f} / "
+            f"{mean['motion_entropy_knn_at_best']:.2f} | {mean['motion_pairwise_joint']:.3f} | "
             f"{roll['success']:.2f} | {roll['distinct_kind_sequences']} | {roll['distinct_region_sequences']} |",
             flush=True,
         )

@@ -55,6 +55,38 @@ def test_contact_octant_in_object_frame():
     assert diversity.contact_octant(np.array([0.9, 2.0 - 1e-3, -0.01]), pose) == "-+-"
 
 
+@pytest.mark.parametrize(
+    ("draw", "entropy", "tolerance"),
+    [
+        # uniform on [-1, 1]^3, log 8: the estimator's known bias at a hard boundary (the samples near
+        # a face have fewer neighbours) is +0.11 nats here, so the tolerance is wider than the Gaussian's
+        (lambda rng: rng.uniform(-1, 1, (2000, 3)), 3 * np.log(2.0), 0.15),
+        # N(0, 0.1^2 I): 1.5 log(2 pi e 0.01) = -2.65
+        (lambda rng: 0.1 * rng.standard_normal((2000, 3)), 1.5 * np.log(2 * np.pi * np.e * 0.01), 0.1),
+    ],
+    ids=["uniform", "gaussian"],
+)
+def test_knn_entropy_recovers_known_entropies(draw, entropy, tolerance):
+    x = draw(np.random.default_rng(0))
+    assert abs(diversity.knn_entropy(x) - entropy) < tolerance
+
+
+def test_knn_entropy_agrees_with_hysacs_exact_tanh_gaussian_entropy():
+    """On a tanh-Gaussian, whose log-density HySAC computes exactly, -mean log pi and the
+    density-free estimate agree: the two columns of the table measure the same thing there."""
+    hysac = load_agent("hysac")
+    torch.manual_seed(0)
+    mean, log_std = torch.tensor([0.3, -0.5, 0.0]), torch.tensor([-1.0, -1.5, -0.7])
+    motion, log_prob = hysac.sample_motion(mean.expand(3000, 3), log_std.expand(3000, 3))
+    own = float(-log_prob.mean())
+    assert abs(diversity.knn_entropy(motion.numpy()) - own) < 0.1
+
+
+def test_knn_entropy_needs_a_neighbour():
+    with pytest.raises(ValueError, match="k: must be in 1..1"):
+        diversity.knn_entropy(np.zeros((2, 3)), k=2)
+
+
 def test_unknown_agent_is_named():
     with pytest.raises(ValueError, match="hacman"):
         diversity.load_agent("hacman")
@@ -81,6 +113,7 @@ def test_end_to_end_on_untrained_actors(tmp_path, capsys):
         assert 0.0 < s["location_entropy_nats"] <= s["location_entropy_max_nats"] + 1e-6
         assert 1 <= s["distinct_points"] <= 16 and s["contact_pairwise_m"] > 0.0
         assert s["motion_modes_at_best"] >= 1 and s["motion_pairwise_at_best"] > 0.0
+        assert np.isfinite(s["motion_entropy_own_at_best"]) and np.isfinite(s["motion_entropy_knn_at_best"])
         assert r["rollouts"]["rollouts"] == 2
     # the same seeds give the same figures
     assert diversity.main(models + args[:-1] + [str(tmp_path / "again.json")]) == 0
