@@ -362,10 +362,19 @@ def farthest_point_sampling(pos: torch.Tensor, m: int) -> torch.Tensor:
     return torch.stack(chosen, 1)
 
 
+def take_rows(x: torch.Tensor, flat: torch.Tensor) -> torch.Tensor:
+    """x (B, P, C), flat (E,) int64 indices b * P + p -> (E, C) = x[b, p]. One index_select on the
+    flattened rows, not advanced indexing x[b, p]: the same values, and on CPU its backward
+    (index_add_) is about 4x faster than advanced indexing's (index_put_ with accumulation) and, in
+    bf16, accumulates the gradient of a row gathered many times (a ball's neighbours) more exactly."""
+    return x.reshape(-1, x.shape[-1]).index_select(0, flat)
+
+
 def gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """x (B, P, C), idx (B, ...) -> (B, ..., C)."""
-    B = x.shape[0]
-    return x[torch.arange(B, device=x.device).view(B, *([1] * (idx.dim() - 1))), idx]
+    """x (B, P, C), idx (B, ...) -> (B, ..., C) = x[b, idx[b, ...]]."""
+    B, P = x.shape[:2]
+    offset = torch.arange(B, device=idx.device).view(B, *([1] * (idx.dim() - 1))) * P
+    return take_rows(x, (idx + offset).reshape(-1)).view(*idx.shape, x.shape[-1])
 
 
 def ball_query(ctr: torch.Tensor, src: torch.Tensor, radius: float) -> tuple[torch.Tensor, ...]:
@@ -441,8 +450,10 @@ class SetAbstraction(nn.Module):
         B, M = pos_ctr.shape[:2]
         if geo["ragged"]:
             b, m, n = geo[f"edges{level}"]
-            msg = self.mlp(torch.cat([x[b, n], pos_src[b, n] - pos_ctr[b, m]], -1))  # (E, C)
-            return segment_max(msg, b * M + m, B * M).view(B, M, -1)
+            src, ctr = b * pos_src.shape[1] + n, b * M + m  # flat rows of each edge's source and centre
+            offsets = take_rows(pos_src, src) - take_rows(pos_ctr, ctr)
+            msg = self.mlp(torch.cat([take_rows(x, src), offsets], -1))  # (E, C)
+            return segment_max(msg, ctr, B * M).view(B, M, -1)
         nbr, valid = geo[f"nbr{level}"], geo[f"valid{level}"]
         msg = self.mlp(torch.cat([gather(x, nbr), gather(pos_src, nbr) - pos_ctr[:, :, None]], -1))
         return msg.masked_fill(~valid[..., None], float("-inf")).amax(2)  # (B, M, C)

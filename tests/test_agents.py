@@ -448,3 +448,32 @@ def test_q1_map_is_the_first_critic_head(name):
     critic = agent.TwinCritic("tiny", N)
     feature, motion = torch.randn(2, N, critic.backbone.feature_dim), torch.rand(2, N, 3) * 2 - 1
     assert torch.equal(critic.q1_map(feature, motion), critic.heads(feature, motion)[0])
+
+
+@pytest.mark.parametrize("name", HYBRID_AGENTS)
+def test_take_rows_and_gather_are_advanced_indexing(name):
+    """take_rows and gather give x[b, p] exactly, with its gradient (float32) and, in bf16, a gradient
+    at least as close to the float64 sum as advanced indexing's own."""
+    agent = load_agent(name)
+    torch.manual_seed(0)
+    B, P, C, E = 4, 30, 8, 500
+    b, p = torch.randint(0, B, (E,)), torch.randint(0, P, (E,))  # rows gathered many times, as a ball's
+    idx = torch.randint(0, P, (B, 7, 3))
+    g = torch.randn(E, C)
+    want = torch.zeros(B * P, C, dtype=torch.float64).index_add_(0, b * P + p, g.double()).view(B, P, C)
+    errors = []
+    for dtype in (torch.float32, torch.bfloat16):
+        x = torch.randn(B, P, C).to(dtype).requires_grad_()
+        got = agent.take_rows(x, b * P + p)
+        assert torch.equal(got, x[b, p])
+        assert torch.equal(agent.gather(x, idx), x[torch.arange(B)[:, None, None], idx])
+        grads = []
+        for out in (got, x[b, p]):
+            x.grad = None
+            out.backward(g.to(dtype))
+            grads.append(x.grad.double())
+        if dtype == torch.float32:
+            assert torch.equal(grads[0], grads[1])
+        else:
+            errors = [(grad - want).abs().max() for grad in grads]
+    assert errors[0] <= errors[1]
