@@ -8,6 +8,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
@@ -119,3 +120,33 @@ def test_end_to_end_on_untrained_actors(tmp_path, capsys):
     assert diversity.main(models + args[:-1] + [str(tmp_path / "again.json")]) == 0
     assert json.loads((tmp_path / "again.json").read_text()) == results
     assert "push/flip seqs" in capsys.readouterr().out
+
+
+def test_chain_noise_runs_on_untrained_chains(tmp_path, capsys):
+    """benchmarks/chain_noise.py end to end on untrained tiny Diff-HySAC and Con-HySAC actors: every
+    step's std within [min_std, 1], finite entropies; it refuses a Gaussian HySAC model by name."""
+    spec = importlib.util.spec_from_file_location(
+        "bench_chain_noise", Path(__file__).resolve().parents[1] / "benchmarks" / "chain_noise.py"
+    )
+    chain_noise = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(chain_noise)
+    models = {}
+    for name in diversity.AGENTS:
+        agent = load_agent(name)
+        args = small_args(agent)
+        torch.manual_seed(0)
+        path = tmp_path / name / f"{name}.cleanrl_model"
+        path.parent.mkdir()
+        torch.save({"actor": diversity.build_actor(name, agent, args).state_dict(), "args": vars(args)}, path)
+        models[name] = str(path)
+    for name in ("diff_hysac", "con_hysac"):
+        policy = diversity.load_policy(models[name])
+        env = gym.make(policy[2].env_id, **policy[1].env_kwargs(policy[2]))
+        got = chain_noise.state_noise(policy, env, 0, 32)
+        env.close()
+        assert all(policy[2].min_std - 1e-6 <= s <= 1.0 + 1e-6 for s in got["step_std"])
+        assert all(np.isfinite(got[k]) for k in ("h_last", "h_a0", "h_motion", "own_per_step"))
+    assert chain_noise.main([models["diff_hysac"], models["con_hysac"], "--states", "1", "--samples", "16"]) == 0
+    assert "H(a0) kNN" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="diff_hysac or con_hysac"):
+        chain_noise.main([models["hysac"], "--states", "1", "--samples", "16"])

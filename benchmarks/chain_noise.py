@@ -1,0 +1,95 @@
+"""Where a diffusion or consistency motion policy's noise goes: does it reach the motion?
+
+The max-entropy agents tune their motion temperature on the chain's log-likelihood of the sampled
+path (per step: / K). That counts every step's noise, also the noise a later step erases. This
+benchmark looks inside trained Diff-HySAC and Con-HySAC models (``--save-model`` files; the agent is
+read from the file name). At the most probable point i* of each of ``--states`` start states
+(``reset(seed=s)``), from ``--samples`` chains it reports:
+
+- the mean std of every step, first (k = K) to last (k = 1), against the floor ``min_std``;
+- H_last: the entropy of the last step's Gaussian alone, 3 (log(2 pi e) / 2 + mean log sigma_1);
+- H(a0): the kNN (Kozachenko-Leonenko) entropy of the pre-tanh motion a^0 = mu_1 + sigma_1 z_1;
+- H(motion): the kNN entropy of the executed motion tanh(a^0);
+- the agent's own per-step estimate, -mean log pi(path) / K, the quantity tuned to -|A| = -3.
+
+H(a0) close to H_last means the earlier steps' noise is erased: the motion is only as wide as the
+last step's std.
+
+    python benchmarks/chain_noise.py runs/PoseAlignCubePlanar-v0__diff_hysac__1__*/diff_hysac.cleanrl_model \\
+        runs/PoseAlignCubePlanar-v0__con_hysac__1__*/con_hysac.cleanrl_model
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+_spec = importlib.util.spec_from_file_location("bench_diversity", Path(__file__).with_name("diversity.py"))
+diversity = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = diversity
+_spec.loader.exec_module(diversity)
+
+
+@torch.no_grad()
+def state_noise(policy, env, seed: int, samples: int) -> dict:
+    """The figures above for one start state (reset(seed=seed)), sampling seeded by ``seed``."""
+    name, module, args, actor = policy
+    obs, _ = env.reset(seed=seed)
+    points, flow = module.to_tensor({k: v[None] for k, v in obs.items()}, "cpu")
+    best = int(diversity.location_logits(name, module, args, actor, points, flow)[0].argmax())
+    torch.manual_seed(seed)
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
+        out = actor(points, flow, module.geometry(points, args.num_points, args.net))
+        feature = out[1][0, best].expand(samples, out[1].shape[-1])
+        motion, log_prob, trace = actor.motion.chain(feature, False, trace=True)
+    a0 = (trace["mean"][-1] + trace["std"][-1] * trace["z"][-1]).float().numpy()
+    steps = len(trace["std"])
+    return {
+        "step_std": [float(s.float().mean()) for s in trace["std"]],
+        "h_last": float((0.5 * np.log(2 * np.pi * np.e) + trace["std"][-1].float().log()).sum(-1).mean()),
+        "h_a0": diversity.knn_entropy(a0),
+        "h_motion": diversity.knn_entropy(motion.float().numpy()),
+        "own_per_step": float(-log_prob.float().mean()) / steps,
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("models", nargs="+", help="--save-model files of diff_hysac or con_hysac")
+    parser.add_argument("--states", type=int, default=5, help="start states (reset seeds 0..n-1)")
+    parser.add_argument("--samples", type=int, default=256, help="chains sampled per state")
+    a = parser.parse_args(argv)
+    if a.states < 1 or a.samples < 4:
+        raise ValueError(f"--states must be >= 1 and --samples >= 4, got {a.states} and {a.samples}")
+    torch.set_num_threads(1)
+    print("| model | step std, k = K .. 1 (floor) | H_last | H(a0) kNN | H(motion) kNN | own estimate per step |")
+    print("|---|---|---|---|---|---|")
+    results = {}
+    for path in a.models:
+        policy = diversity.load_policy(path)
+        name, module, args, _ = policy
+        if name not in ("diff_hysac", "con_hysac"):
+            raise ValueError(f"models: a diff_hysac or con_hysac model file, got {name} ({path})")
+        env = gym.make(args.env_id, **module.env_kwargs(args))
+        per_state = [state_noise(policy, env, s, a.samples) for s in range(a.states)]
+        env.close()
+        mean = {k: np.mean([m[k] for m in per_state], axis=0) for k in per_state[0]}
+        results[str(path)] = {k: np.asarray(v).tolist() for k, v in mean.items()}
+        stds = " ".join(f"{s:.3f}" for s in mean["step_std"])
+        print(
+            f"| {name} ({Path(path).parent.name}) | {stds} ({args.min_std}) | {mean['h_last']:.2f} | "
+            f"{mean['h_a0']:.2f} | {mean['h_motion']:.2f} | {mean['own_per_step']:.2f} |",
+            flush=True,
+        )
+    print(f"\n{a.states} states x {a.samples} chains at the policy's most probable point; entropies in nats")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
