@@ -39,14 +39,14 @@ _spec.loader.exec_module(diversity)
 @torch.no_grad()
 def state_noise(policy, env, seed: int, samples: int) -> dict:
     """The figures above for one start state (reset(seed=seed)), sampling seeded by ``seed``."""
-    name, module, args, actor = policy
+    _, module, args, actor = policy
     obs, _ = env.reset(seed=seed)
     points, flow = module.to_tensor({k: v[None] for k, v in obs.items()}, "cpu")
-    best = int(diversity.location_logits(name, module, args, actor, points, flow)[0].argmax())
     torch.manual_seed(seed)
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
-        out = actor(points, flow, module.geometry(points, args.num_points, args.net))
-        feature = out[1][0, best].expand(samples, out[1].shape[-1])
+        logits, features = actor(points, flow, module.geometry(points, args.num_points, args.net))
+        best = int(logits[0].float().argmax())  # the policy's most probable point i*
+        feature = features[0, best].expand(samples, features.shape[-1])
         motion, log_prob, trace = actor.motion.chain(feature, False, trace=True)
     a0 = (trace["mean"][-1] + trace["std"][-1] * trace["z"][-1]).float().numpy()
     steps = len(trace["std"])
@@ -70,7 +70,6 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     print("| model | step std, k = K .. 1 (floor) | H_last | H(a0) kNN | H(motion) kNN | own estimate per step |")
     print("|---|---|---|---|---|---|")
-    results = {}
     for path in a.models:
         policy = diversity.load_policy(path)
         name, module, args, _ = policy
@@ -80,7 +79,6 @@ def main(argv=None) -> int:
         per_state = [state_noise(policy, env, s, a.samples) for s in range(a.states)]
         env.close()
         mean = {k: np.mean([m[k] for m in per_state], axis=0) for k in per_state[0]}
-        results[str(path)] = {k: np.asarray(v).tolist() for k, v in mean.items()}
         stds = " ".join(f"{s:.3f}" for s in mean["step_std"])
         print(
             f"| {name} ({Path(path).parent.name}) | {stds} ({args.min_std}) | {mean['h_last']:.2f} | "
