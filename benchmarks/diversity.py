@@ -101,20 +101,20 @@ def build_actor(name: str, module, args) -> torch.nn.Module:
 
 
 @torch.no_grad()
-def location_logits(name: str, module, args, actor, points, flow) -> torch.Tensor:
-    """(B, N) location logits of the actor."""
+def actor_outputs(module, args, actor, points, flow) -> tuple:
+    """The actor's outputs for points (B, 2N, 3) and flow (B, 2N, 3): out[0] the (B, N) location
+    logits, then HySAC's per-point (mean, log_std) or the chains' per-point features."""
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
-        out = actor(points, flow, module.geometry(points, args.num_points, args.net))
-    return out[0].float()
+        return actor(points, flow, module.geometry(points, args.num_points, args.net))
 
 
 @torch.no_grad()
-def motions_at(name: str, module, args, actor, points, flow, location: int, samples: int):
-    """``samples`` motions (samples, 3) from pi_m(. | s, location) for one state (points (1, 2N, 3)),
-    and the policy's own log-density of each (samples,): HySAC's exact tanh-Gaussian log pi_m(a); the
-    chains' log-likelihood of the sampled path (the full sum over the steps, not the agents' / K)."""
+def motions_at(name: str, module, args, actor, out: tuple, location: int, samples: int):
+    """``samples`` motions (samples, 3) from pi_m(. | s, location) for one state, given the
+    actor's outputs ``out`` for it (``actor_outputs``, batch 1), and the policy's own log-density
+    of each (samples,): HySAC's exact tanh-Gaussian log pi_m(a); the chains' log-likelihood of the
+    sampled path (the full sum over the steps, not the agents' / K)."""
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
-        out = actor(points, flow, module.geometry(points, args.num_points, args.net))
         if name == "hysac":
             mean, log_std = out[1][0, location].float(), out[2][0, location].float()
             motion, log_prob = module.sample_motion(mean.expand(samples, 3), log_std.expand(samples, 3))
@@ -196,7 +196,8 @@ def state_metrics(policy, env, seed: int, samples: int, bandwidth: float, min_sh
     obs, _ = env.reset(seed=seed)
     points, flow = module.to_tensor({k: v[None] for k, v in obs.items()}, "cpu")
     n = args.num_points
-    logits = location_logits(name, module, args, actor, points, flow)[0]
+    out = actor_outputs(module, args, actor, points, flow)
+    logits = out[0][0].float()
     p = torch.softmax(logits, -1)
     entropy = float(-(p * torch.log(p.clamp_min(1e-30))).sum())
     torch.manual_seed(seed)
@@ -204,7 +205,7 @@ def state_metrics(policy, env, seed: int, samples: int, bandwidth: float, min_sh
     location, motion = module.act(actor, *batch, args, deterministic=False)
     contact = obs["points"][location, :3]
     best = int(logits.argmax())
-    at_best, log_prob = motions_at(name, module, args, actor, points, flow, best, samples)
+    at_best, log_prob = motions_at(name, module, args, actor, out, best, samples)
     return {
         "location_entropy_nats": entropy,
         "location_entropy_max_nats": float(np.log(n)),

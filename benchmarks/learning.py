@@ -67,12 +67,9 @@ def eval_episodes(env_id: str, extra: list[str] = ()) -> int:
     from nonprehensile_gym.objects import load_object_set
     from nonprehensile_gym.registration import ENV_IDS
 
-    object_set = ENV_IDS[env_id].get("object_set", "procedural44")
-    for i, arg in enumerate(extra):
-        if arg == "--object-set" and i + 1 < len(extra):
-            object_set = extra[i + 1]
-        elif arg.startswith("--object-set="):
-            object_set = arg.split("=", 1)[1]
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("--object-set", default=ENV_IDS[env_id].get("object_set", "procedural44"))
+    object_set = parser.parse_known_args(list(extra))[0].object_set
     return max(20, len(load_object_set(object_set).names("train")))
 
 
