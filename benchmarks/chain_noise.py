@@ -10,7 +10,11 @@ read from the file name). At the most probable point i* of each of ``--states`` 
 - H_last: the entropy of the last step's Gaussian alone, 3 (log(2 pi e) / 2 + mean log sigma_1);
 - H(a0): the kNN (Kozachenko-Leonenko) entropy of the pre-tanh motion a^0 = mu_1 + sigma_1 z_1;
 - H(motion): the kNN entropy of the executed motion tanh(a^0);
-- the agent's own per-step estimate, -mean log pi(path) / K, the quantity tuned to -|A| = -3.
+- the agent's own per-step estimate, -mean log pi(path) / K, the quantity tuned to -|A| = -3;
+- Diff-HySAC only: DIME's lower bound on H(a0) (REFERENCE.md section 3), the path's entropy less the
+  part the DDPM forward process q(a^1:K | a^0) explains (``dime_bound``): the estimator REFERENCE.md
+  names as the alternative. Where it sits close to the kNN H(a0) it reads the motion's entropy, so
+  a temperature tuned on it would act on the motion itself.
 
 H(a0) close to H_last means the earlier steps' noise is erased: the motion is only as wide as the
 last step's std.
@@ -36,10 +40,36 @@ sys.modules[_spec.name] = diversity
 _spec.loader.exec_module(diversity)
 
 
+def _log_normal(x: torch.Tensor, mean, std) -> torch.Tensor:
+    """log N(x; mean, std^2 I) summed over the last axis, float32 (...,)."""
+    return (-0.5 * ((x - mean) / std) ** 2 - torch.log(torch.as_tensor(std)) - 0.5 * np.log(2 * np.pi)).sum(-1)
+
+
+def dime_bound(motion, trace: dict) -> torch.Tensor:
+    """Per-chain (S,) DIME estimate of the entropy of the pre-tanh motion a^0, from a Diff-HySAC
+    chain's ``trace`` (``DiffusionMotion.chain(..., trace=True)``):
+      -log p(a^0:K) + log q(a^1:K | a^0),
+      log p(a^0:K)     = log N(a^K; 0, I) + sum_k log N(a^(k-1); mu_k, sigma_k^2)      (the chain),
+      log q(a^1:K | a^0) = sum_k log N(a^k; sqrt(alpha_k) a^(k-1), beta_k I)           (DDPM forward).
+    Its mean is a lower bound on H(a^0): E[log p(a^0:K) - log q] = E[log pi(a^0)] + E[KL(p(a^1:K | a^0)
+    || q(a^1:K | a^0))] >= -H(a^0), tight when the chain's reverse steps invert the forward process."""
+    x = [t.float() for t in trace["x"]]  # a^K .. a^0
+    K = len(x) - 1
+    alpha_bars = motion.alpha_bars.float()
+    alphas = alpha_bars / torch.cat([torch.ones(1), alpha_bars[:-1]])
+    log_p = _log_normal(x[0], 0.0, 1.0)
+    log_q = torch.zeros_like(log_p)
+    for j in range(K):  # step k = K - j takes a^k = x[j] to a^(k-1) = x[j + 1]
+        k = K - j
+        log_p = log_p + _log_normal(x[j + 1], trace["mean"][j].float(), trace["std"][j].float())
+        log_q = log_q + _log_normal(x[j], alphas[k - 1].sqrt() * x[j + 1], (1 - alphas[k - 1]).sqrt())
+    return -(log_p - log_q)
+
+
 @torch.no_grad()
 def state_noise(policy, env, seed: int, samples: int) -> dict:
     """The figures above for one start state (reset(seed=seed)), sampling seeded by ``seed``."""
-    _, module, args, actor = policy
+    name, module, args, actor = policy
     obs, _ = env.reset(seed=seed)
     points, flow = module.to_tensor({k: v[None] for k, v in obs.items()}, "cpu")
     torch.manual_seed(seed)
@@ -56,6 +86,7 @@ def state_noise(policy, env, seed: int, samples: int) -> dict:
         "h_a0": diversity.knn_entropy(a0),
         "h_motion": diversity.knn_entropy(motion.float().numpy()),
         "own_per_step": float(-log_prob.float().mean()) / steps,
+        "dime_a0": float(dime_bound(actor.motion, trace).mean()) if name == "diff_hysac" else float("nan"),
     }
 
 
@@ -68,8 +99,11 @@ def main(argv=None) -> int:
     if a.states < 1 or a.samples < 4:
         raise ValueError(f"--states must be >= 1 and --samples >= 4, got {a.states} and {a.samples}")
     torch.set_num_threads(1)
-    print("| model | step std, k = K .. 1 (floor) | H_last | H(a0) kNN | H(motion) kNN | own estimate per step |")
-    print("|---|---|---|---|---|---|")
+    print(
+        "| model | step std, k = K .. 1 (floor) | H_last | H(a0) kNN | DIME bound on H(a0) | H(motion) kNN "
+        "| own estimate per step |"
+    )
+    print("|---|---|---|---|---|---|---|")
     for path in a.models:
         policy = diversity.load_policy(path)
         name, module, args, _ = policy
@@ -80,9 +114,10 @@ def main(argv=None) -> int:
         env.close()
         mean = {k: np.mean([m[k] for m in per_state], axis=0) for k in per_state[0]}
         stds = " ".join(f"{s:.3f}" for s in mean["step_std"])
+        dime = f"{mean['dime_a0']:.2f}" if name == "diff_hysac" else "-"
         print(
             f"| {name} ({Path(path).parent.name}) | {stds} ({args.min_std}) | {mean['h_last']:.2f} | "
-            f"{mean['h_a0']:.2f} | {mean['h_motion']:.2f} | {mean['own_per_step']:.2f} |",
+            f"{mean['h_a0']:.2f} | {dime} | {mean['h_motion']:.2f} | {mean['own_per_step']:.2f} |",
             flush=True,
         )
     print(f"\n{a.states} states x {a.samples} chains at the policy's most probable point; entropies in nats")

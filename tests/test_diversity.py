@@ -21,6 +21,11 @@ spec = importlib.util.spec_from_file_location(
 )
 diversity = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(diversity)
+spec = importlib.util.spec_from_file_location(
+    "bench_chain_noise", Path(__file__).resolve().parents[1] / "benchmarks" / "chain_noise.py"
+)
+chain_noise = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(chain_noise)
 
 
 def test_mean_shift_counts_separated_blobs():
@@ -125,11 +130,6 @@ def test_end_to_end_on_untrained_actors(tmp_path, capsys):
 def test_chain_noise_runs_on_untrained_chains(tmp_path, capsys):
     """benchmarks/chain_noise.py end to end on untrained tiny Diff-HySAC and Con-HySAC actors: every
     step's std within [min_std, 1], finite entropies; it refuses a Gaussian HySAC model by name."""
-    spec = importlib.util.spec_from_file_location(
-        "bench_chain_noise", Path(__file__).resolve().parents[1] / "benchmarks" / "chain_noise.py"
-    )
-    chain_noise = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(chain_noise)
     models = {}
     for name in diversity.AGENTS:
         agent = load_agent(name)
@@ -146,7 +146,40 @@ def test_chain_noise_runs_on_untrained_chains(tmp_path, capsys):
         env.close()
         assert all(policy[2].min_std - 1e-6 <= s <= 1.0 + 1e-6 for s in got["step_std"])
         assert all(np.isfinite(got[k]) for k in ("h_last", "h_a0", "h_motion", "own_per_step"))
+        if name == "diff_hysac":  # a lower bound (the kNN estimate has ~0.1 nat of its own error)
+            assert got["dime_a0"] <= got["h_a0"] + 0.3
     assert chain_noise.main([models["diff_hysac"], models["con_hysac"], "--states", "1", "--samples", "16"]) == 0
     assert "H(a0) kNN" in capsys.readouterr().out
     with pytest.raises(ValueError, match="diff_hysac or con_hysac"):
         chain_noise.main([models["hysac"], "--states", "1", "--samples", "16"])
+
+
+def test_dime_bound_is_exact_for_the_reversed_forward_process():
+    """For a^0 ~ N(0, I) the DDPM forward process is stationary, so its exact reverse is
+    a^(k-1) = sqrt(alpha_k) a^k + sqrt(beta_k) z: a chain with those steps has p(a^1:K | a^0) =
+    q(a^1:K | a^0), the bound is tight, and the DIME estimate equals -log N(a^0; 0, I) chain by chain
+    (its mean: the entropy of N(0, I_3), 3/2 log(2 pi e)). A chain with narrower steps reads lower."""
+    K = 5
+    alpha_bars = load_agent("diff_hysac").vp_schedule(K)["alpha_bars"]
+    alphas = alpha_bars / torch.cat([torch.ones(1), alpha_bars[:-1]])
+    motion = type("Motion", (), {"alpha_bars": alpha_bars})
+
+    def trace_with(shrink: float) -> dict:
+        g = torch.Generator().manual_seed(0)
+        trace = {"x": [torch.randn(4096, 3, generator=g)], "mean": [], "std": []}
+        for k in range(K, 0, -1):
+            mean = alphas[k - 1].sqrt() * trace["x"][-1]
+            std = shrink * (1 - alphas[k - 1]).sqrt().expand_as(mean)
+            trace["x"].append(mean + std * torch.randn(mean.shape, generator=g))
+            trace["mean"].append(mean)
+            trace["std"].append(std)
+        return trace
+
+    trace = trace_with(1.0)
+    a0 = trace["x"][-1]
+    minus_log_prior = (0.5 * a0**2 + 0.5 * np.log(2 * np.pi)).sum(-1)
+    got = chain_noise.dime_bound(motion, trace)
+    np.testing.assert_allclose(got.numpy(), minus_log_prior.numpy(), atol=1e-4)
+    assert abs(float(got.mean()) - 1.5 * np.log(2 * np.pi * np.e)) < 0.1
+    narrow = trace_with(0.5)
+    assert float(chain_noise.dime_bound(motion, narrow).mean()) < diversity.knn_entropy(narrow["x"][-1].numpy())
