@@ -581,6 +581,7 @@ class DiffusionMotion(nn.Module):
     DDPM posterior mean, k = K..1,
       a0_hat  = clip((a^k - sqrt(1 - alpha_bar_k) eps_theta) / sqrt(alpha_bar_k), +-X0_CLIP)   (DDPM Eq. 15)
       a^(k-1) = coef_x0_k a0_hat + coef_xk_k a^k                                              (DDPM Eq. 7)
+    with no clip at k = 1, whose a0_hat is the pre-tanh action (see ``step``)
     The chain starts from a^K ~ N(0, I) in training (the policy's only randomness: what makes a
     diffusion policy more than a deep deterministic map) and from a^K = 0 in evaluation.
     """
@@ -608,7 +609,13 @@ class DiffusionMotion(nn.Module):
             eps = self.out(h.float())
         i = k - 1
         x0 = (x - (1 - self.alpha_bars[i]).sqrt() * eps) / self.alpha_bars[i].sqrt()  # DDPM Eq. 15
-        x0 = x0.clamp(-X0_CLIP, X0_CLIP)  # clipping the predicted clean action is fine
+        if k > 1:
+            # clipping the predicted clean action keeps the intermediate steps bounded; not at the last
+            # step, where a^0 = x0_hat (coef_xk_1 = 0) is the action itself: a clamped a^0 has zero
+            # gradient, so a deterministic policy gradient that pushes it past the clip leaves it there
+            # for good (measured: seed 1 with the clip at k = 1 had 55 % of its motion axes stuck at
+            # tanh(3) by 35k steps, and success 0.20). tanh bounds the motion, as in HACMan's actor.
+            x0 = x0.clamp(-X0_CLIP, X0_CLIP)
         return self.coef_x0[i] * x0 + self.coef_xk[i] * x  # DDPM Eq. 7, the posterior mean
 
     def chain(self, feature, deterministic: bool = False) -> torch.Tensor:

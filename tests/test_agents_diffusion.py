@@ -291,6 +291,27 @@ def test_actor_loss_reaches_every_step_of_the_chain(name):
     assert len(embeddings) == steps and all(e.grad.abs().sum() > 0 for e in embeddings)
 
 
+def test_td3_chain_never_locks_its_action_at_the_x0_clip():
+    """HybridDiff-TD3's last step returns a0_hat itself (coef_xk_1 = 0), so a clip there would be a
+    clamp of the action: past it the deterministic policy gradient is exactly zero and the motion
+    stays at tanh(X0_CLIP) for good (the first seed-1 run: 55 % of the motion axes stuck there).
+    With a noise predictor that drives a0_hat far past the clip, the motion goes beyond tanh(X0_CLIP)
+    and a function of it still has a gradient."""
+    torch.manual_seed(0)
+    m = diff_td3.Actor("tiny", N).motion
+    with torch.no_grad():
+        m.out.weight.zero_()
+        m.out.bias.fill_(-3.0)  # eps_theta = -3 everywhere: a0_hat grows past X0_CLIP by k = 1
+    feature = torch.randn(64, F_DIM)
+    for deterministic in (True, False):
+        m.zero_grad()
+        torch.manual_seed(1)
+        motion = m.chain(feature, deterministic)
+        assert motion.min() > float(np.tanh(diff_td3.X0_CLIP)) + 1e-4  # not held at tanh(X0_CLIP)
+        motion.sum().backward()
+        assert m.out.bias.grad.abs().min() > 0
+
+
 def test_diff_hysac_objective_is_hysacs_with_the_chain_estimator():
     """The closed-form critic target and actor loss are HySAC's, term by term, once log pi_m is the
     chain's per-step log-likelihood (paper section 2.2): checked on random inputs."""
