@@ -1,0 +1,121 @@
+"""Is a TD3 agent's motion actor stuck at the bounds of the action box?
+
+A deterministic policy gradient pushes each motion axis the way Q increases. Where the actor's output
+is clamped (not squashed), the gradient past the clamp is exactly zero and the axis stays there. This
+reads trained HACMan, HybridDiff-TD3 and HybridCon-TD3 actors (``--save-model`` files or
+``checkpoint.pt`` files of ``runs/{env}__{agent}__{seed}__*``; the agent is read from the folder
+name). At every object point of ``--states`` start states (``reset(seed=s)``), with the
+evaluation's deterministic actor, it reports:
+
+- saturated: the share of motion axes with |a| >= tanh(3) = 0.995 (HybridDiff-TD3's x0 clip in tanh
+  units, less 1e-4), over all points and at the critic's best point;
+- start spread (the chains only): the std of the motion over ``--starts`` random chain starts a^K
+  (HybridDiff-TD3) or sampler noises (HybridCon-TD3), mean over points and axes: how much the
+  policy's own randomness still moves the motion.
+
+    python benchmarks/td3_saturation.py runs/archive/PoseAlignCubePlanar-v0__hybrid_diff_td3__1__*/checkpoint.pt \\
+        runs/PoseAlignCubePlanar-v0__hybrid_con_td3__1__*/hybrid_con_td3.cleanrl_model
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+AGENTS = ("hacman", "hybrid_diff_td3", "hybrid_con_td3")
+BOUND = float(np.tanh(3.0)) - 1e-4  # tanh(3) = 0.99505, less float rounding of the clamped value
+
+
+def load_agent(name: str):
+    spec = importlib.util.spec_from_file_location(f"agent_{name}", ROOT / "agents" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def load_td3(path: str | Path):
+    """(agent name, module, Args, actor, critic) of a --save-model or checkpoint file of a TD3 agent."""
+    path = Path(path)
+    name = next((a for a in AGENTS if f"__{a}__" in path.parent.name or path.name.startswith(f"{a}.")), None)
+    if name is None:
+        raise ValueError(f"models: a file of a {' / '.join(AGENTS)} run, got {path}")
+    module = load_agent(name)
+    saved = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
+    fields = set(module.Args.__dataclass_fields__)
+    args = module.Args(**{k: v for k, v in saved["args"].items() if k in fields})
+    if name == "hacman":
+        actor = module.Actor(args.net, args.num_points)
+    else:
+        actor = module.Actor(args.net, args.num_points, getattr(args, "diffusion_steps", None) or args.consistency_steps)
+    actor.load_state_dict(saved["actor"])
+    critic = module.TwinCritic(args.net, args.num_points)
+    critic.load_state_dict(saved["qf"])
+    return name, module, args, actor.eval(), critic.eval()
+
+
+@torch.no_grad()
+def state_saturation(policy, env, seed: int, starts: int) -> dict:
+    """The figures above for one start state (reset(seed=seed)); chain starts seeded by ``seed``."""
+    name, module, args, actor, critic = policy
+    obs, _ = env.reset(seed=seed)
+    points, flow = module.to_tensor({k: v[None] for k, v in obs.items()}, "cpu")
+    geo = module.geometry(points, args.num_points, args.net)
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
+        if name == "hacman":
+            motion = actor(points, flow, geo)
+        else:
+            motion = actor(points, flow, geo, deterministic=True)
+        best = int(critic.q1_map(critic.backbone(points, flow, geo), motion)[0].float().argmax())
+        spread = float("nan")
+        if name != "hacman":
+            feature = actor.backbone(points, flow, geo)[0]
+            torch.manual_seed(seed)
+            samples = actor.motion.chain(feature.expand(starts, *feature.shape), False).float()
+            spread = float(samples.std(0).mean())
+    motion = motion[0].float()
+    return {
+        "saturated_all": float((motion.abs() >= BOUND).float().mean()),
+        "saturated_best": float((motion[best].abs() >= BOUND).float().mean()),
+        "start_spread": spread,
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("models", nargs="+", help="--save-model or checkpoint.pt files of TD3 agents")
+    parser.add_argument("--states", type=int, default=5, help="start states (reset seeds 0..n-1)")
+    parser.add_argument("--starts", type=int, default=32, help="random chain starts per state")
+    a = parser.parse_args(argv)
+    if a.states < 1 or a.starts < 2:
+        raise ValueError(f"--states must be >= 1 and --starts >= 2, got {a.states} and {a.starts}")
+    torch.set_num_threads(1)
+    print("| model | env steps | motion axes at >= tanh(3): all points | at the best point | start spread |")
+    print("|---|---|---|---|---|")
+    for path in a.models:
+        policy = load_td3(path)
+        name, module, args = policy[:3]
+        step = torch.load(path, map_location="cpu", weights_only=False, mmap=True).get("global_step", "end")
+        env = gym.make(args.env_id, **module.env_kwargs(args))
+        per_state = [state_saturation(policy, env, s, a.starts) for s in range(a.states)]
+        env.close()
+        mean = {k: float(np.mean([m[k] for m in per_state])) for k in per_state[0]}
+        spread = "-" if name == "hacman" else f"{mean['start_spread']:.3f}"
+        print(
+            f"| {name} ({Path(path).parent.name}) | {step} | {mean['saturated_all']:.2f} | "
+            f"{mean['saturated_best']:.2f} | {spread} |",
+            flush=True,
+        )
+    print(f"\n{a.states} start states, every object point, the deterministic actor; {a.starts} chain starts")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

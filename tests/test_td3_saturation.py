@@ -1,0 +1,63 @@
+"""benchmarks/td3_saturation.py: it reads untrained tiny TD3 actors as unsaturated, an actor driven
+past the bounds as saturated, and refuses models of other agents by name."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+import torch
+from conftest import load_agent, small_args
+
+spec = importlib.util.spec_from_file_location(
+    "bench_td3_saturation", Path(__file__).resolve().parents[1] / "benchmarks" / "td3_saturation.py"
+)
+td3_saturation = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(td3_saturation)
+
+
+def save_untrained(name: str, folder: Path, saturate: bool = False) -> Path:
+    """A --save-model file of an untrained tiny actor and critic; saturate: HybridDiff-TD3's noise
+    predictor set to eps = -3 everywhere, which drives every motion axis towards +1."""
+    agent = load_agent(name)
+    args = small_args(agent)
+    torch.manual_seed(0)
+    steps = getattr(args, "diffusion_steps", None) or getattr(args, "consistency_steps", None)
+    actor = agent.Actor(args.net, args.num_points, *([steps] if steps else []))
+    if saturate:
+        with torch.no_grad():
+            actor.motion.out.weight.zero_()
+            actor.motion.out.bias.fill_(-3.0)
+    critic = agent.TwinCritic(args.net, args.num_points)
+    path = folder / f"PoseAlignCubePlanar-v0__{name}__1__0" / f"{name}.cleanrl_model"
+    path.parent.mkdir(parents=True)
+    torch.save({"actor": actor.state_dict(), "qf": critic.state_dict(), "args": vars(args)}, path)
+    return path
+
+
+def test_untrained_actors_are_not_saturated_and_a_driven_one_is(tmp_path, capsys):
+    for name in td3_saturation.AGENTS:
+        policy = td3_saturation.load_td3(save_untrained(name, tmp_path))
+        env = gym.make(policy[2].env_id, **policy[1].env_kwargs(policy[2]))
+        got = td3_saturation.state_saturation(policy, env, 0, 8)
+        env.close()
+        assert got["saturated_all"] < 0.05, name
+        if name != "hacman":
+            assert got["start_spread"] > 0, name  # an untrained chain's start moves its motion
+    driven = td3_saturation.load_td3(save_untrained("hybrid_diff_td3", tmp_path / "driven", saturate=True))
+    env = gym.make(driven[2].env_id, **driven[1].env_kwargs(driven[2]))
+    got = td3_saturation.state_saturation(driven, env, 0, 8)
+    env.close()
+    assert got["saturated_all"] == 1.0 and got["saturated_best"] == 1.0
+    assert td3_saturation.main([str(save_untrained("hacman", tmp_path / "cli")), "--states", "1"]) == 0
+    assert "at >= tanh(3)" in capsys.readouterr().out
+
+
+def test_refuses_other_agents_models(tmp_path):
+    path = tmp_path / "PoseAlignCubePlanar-v0__hysac__1__0" / "hysac.cleanrl_model"
+    path.parent.mkdir()
+    torch.save({"actor": {}, "args": {}}, path)
+    with pytest.raises(ValueError, match="hacman / hybrid_diff_td3 / hybrid_con_td3"):
+        td3_saturation.main([str(path)])
