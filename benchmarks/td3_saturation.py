@@ -11,10 +11,15 @@ evaluation's deterministic actor, it reports:
   units, less 1e-4), over all points and at the critic's best point;
 - start spread (the chains only): the std of the motion over ``--starts`` random chain starts a^K
   (HybridDiff-TD3) or sampler noises (HybridCon-TD3), mean over points and axes: how much the
-  policy's own randomness still moves the motion.
+  policy's own randomness still moves the motion; and the share of those sampled motions' axes at
+  tanh(3), which is what the training loop executes.
+
+``--untrained AGENT`` reads a freshly initialised actor and critic of the ``--preset cpu`` setting
+(seed 1) instead of a file: where the policy starts from.
 
     python benchmarks/td3_saturation.py runs/archive/PoseAlignCubePlanar-v0__hybrid_diff_td3__1__*/checkpoint.pt \\
         runs/PoseAlignCubePlanar-v0__hybrid_con_td3__1__*/hybrid_con_td3.cleanrl_model
+    python benchmarks/td3_saturation.py --untrained hacman hybrid_diff_td3 hybrid_con_td3
 """
 
 from __future__ import annotations
@@ -51,13 +56,22 @@ def load_td3(path: str | Path):
     saved = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
     fields = set(module.Args.__dataclass_fields__)
     args = module.Args(**{k: v for k, v in saved["args"].items() if k in fields})
+    _, _, _, actor, critic = build_td3(name, module, args)
+    actor.load_state_dict(saved["actor"])
+    critic.load_state_dict(saved["qf"])
+    return name, module, args, actor.eval(), critic.eval()
+
+
+def build_td3(name: str, module, args, seed: int | None = None):
+    """(name, module, args, actor, critic) freshly initialised as the agent file builds them
+    (torch seeded with ``seed`` first, when given)."""
+    if seed is not None:
+        torch.manual_seed(seed)
     if name == "hacman":
         actor = module.Actor(args.net, args.num_points)
     else:
         actor = module.Actor(args.net, args.num_points, getattr(args, "diffusion_steps", None) or args.consistency_steps)
-    actor.load_state_dict(saved["actor"])
     critic = module.TwinCritic(args.net, args.num_points)
-    critic.load_state_dict(saved["qf"])
     return name, module, args, actor.eval(), critic.eval()
 
 
@@ -74,43 +88,59 @@ def state_saturation(policy, env, seed: int, starts: int) -> dict:
         else:
             motion = actor(points, flow, geo, deterministic=True)
         best = int(critic.q1_map(critic.backbone(points, flow, geo), motion)[0].float().argmax())
-        spread = float("nan")
+        spread = sampled_saturated = float("nan")
         if name != "hacman":
             feature = actor.backbone(points, flow, geo)[0]
             torch.manual_seed(seed)
             samples = actor.motion.chain(feature.expand(starts, *feature.shape), False).float()
             spread = float(samples.std(0).mean())
+            sampled_saturated = float((samples.abs() >= BOUND).float().mean())
     motion = motion[0].float()
     return {
         "saturated_all": float((motion.abs() >= BOUND).float().mean()),
         "saturated_best": float((motion[best].abs() >= BOUND).float().mean()),
         "start_spread": spread,
+        "sampled_saturated": sampled_saturated,
     }
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("models", nargs="+", help="--save-model or checkpoint.pt files of TD3 agents")
+    parser.add_argument("models", nargs="*", help="--save-model or checkpoint.pt files of TD3 agents")
+    parser.add_argument("--untrained", nargs="+", default=[], choices=AGENTS, help="freshly initialised agents")
     parser.add_argument("--states", type=int, default=5, help="start states (reset seeds 0..n-1)")
     parser.add_argument("--starts", type=int, default=32, help="random chain starts per state")
     a = parser.parse_args(argv)
+    if not a.models and not a.untrained:
+        parser.error("give model files, --untrained agents, or both")
     if a.states < 1 or a.starts < 2:
         raise ValueError(f"--states must be >= 1 and --starts >= 2, got {a.states} and {a.starts}")
     torch.set_num_threads(1)
-    print("| model | env steps | motion axes at >= tanh(3): all points | at the best point | start spread |")
-    print("|---|---|---|---|---|")
-    for path in a.models:
-        policy = load_td3(path)
+    print(
+        "| model | env steps | motion axes at >= tanh(3): all points | at the best point | start spread "
+        "| sampled motions' axes at >= tanh(3) |"
+    )
+    print("|---|---|---|---|---|---|")
+    policies = [(load_td3(path), path) for path in a.models]
+    for name in a.untrained:
+        module = load_agent(name)
+        policies.append((build_td3(name, module, module.parse_args(["--preset", "cpu"]), seed=1), None))
+    for policy, path in policies:
         name, module, args = policy[:3]
-        step = torch.load(path, map_location="cpu", weights_only=False, mmap=True).get("global_step", "end")
+        if path is None:
+            label, step = f"{name} (untrained, --preset cpu, seed 1)", 0
+        else:
+            label = f"{name} ({Path(path).parent.name})"
+            step = torch.load(path, map_location="cpu", weights_only=False, mmap=True).get("global_step", "end")
         env = gym.make(args.env_id, **module.env_kwargs(args))
         per_state = [state_saturation(policy, env, s, a.starts) for s in range(a.states)]
         env.close()
         mean = {k: float(np.mean([m[k] for m in per_state])) for k in per_state[0]}
         spread = "-" if name == "hacman" else f"{mean['start_spread']:.3f}"
+        sampled = "-" if name == "hacman" else f"{mean['sampled_saturated']:.2f}"
         print(
-            f"| {name} ({Path(path).parent.name}) | {step} | {mean['saturated_all']:.2f} | "
-            f"{mean['saturated_best']:.2f} | {spread} |",
+            f"| {label} | {step} | {mean['saturated_all']:.2f} | {mean['saturated_best']:.2f} | {spread} "
+            f"| {sampled} |",
             flush=True,
         )
     print(f"\n{a.states} start states, every object point, the deterministic actor; {a.starts} chain starts")

@@ -55,6 +55,23 @@ def test_untrained_actors_are_not_saturated_and_a_driven_one_is(tmp_path, capsys
     assert "at >= tanh(3)" in capsys.readouterr().out
 
 
+def test_untrained_diffusion_chain_amplifies_its_random_start_into_the_corners():
+    """The measured reason HybridDiff-TD3's first pokes are corner pokes: from a^K ~ N(0, I) an
+    untrained chain (its noise predictor does not predict the noise yet) carries sign(a^K) to
+    tanh(3) on many axes, while its deterministic a^K = 0 motion does not; the consistency
+    sampler (c_skip(80) ~ 4e-5) has no such gain. --preset cpu networks, seed 1, one state."""
+    got = {}
+    for name in ("hybrid_diff_td3", "hybrid_con_td3"):
+        module = td3_saturation.load_agent(name)
+        policy = td3_saturation.build_td3(name, module, module.parse_args(["--preset", "cpu"]), seed=1)
+        env = gym.make(policy[2].env_id, **module.env_kwargs(policy[2]))
+        got[name] = td3_saturation.state_saturation(policy, env, 0, 16)
+        env.close()
+    assert got["hybrid_diff_td3"]["saturated_all"] < 0.05
+    assert got["hybrid_diff_td3"]["sampled_saturated"] > 0.3 and got["hybrid_diff_td3"]["start_spread"] > 0.5
+    assert got["hybrid_con_td3"]["sampled_saturated"] < 0.05 and got["hybrid_con_td3"]["start_spread"] < 0.3
+
+
 def test_refuses_other_agents_models(tmp_path):
     path = tmp_path / "PoseAlignCubePlanar-v0__hysac__1__0" / "hysac.cleanrl_model"
     path.parent.mkdir()
