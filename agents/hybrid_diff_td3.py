@@ -613,8 +613,8 @@ class DiffusionMotion(nn.Module):
             # clipping the predicted clean action keeps the intermediate steps bounded; not at the last
             # step, where a^0 = x0_hat (coef_xk_1 = 0) is the action itself: a clamped a^0 has zero
             # gradient, so a deterministic policy gradient that pushes it past the clip leaves it there
-            # for good (seed 1 with the clip at k = 1: 55 % of its motion axes exactly at tanh(3) by 35k
-            # steps; without it they still saturate, see the README). tanh bounds the motion, as in
+            # for good (seed 1 with the clip at k = 1: 55 % of its motion axes exactly at tanh(3) at 35k
+            # steps; without it, none left there by 15k: README). tanh bounds the motion, as in
             # HACMan's actor.
             x0 = x0.clamp(-X0_CLIP, X0_CLIP)
         return self.coef_x0[i] * x0 + self.coef_xk[i] * x  # DDPM Eq. 7, the posterior mean
