@@ -12,7 +12,10 @@ evaluation's deterministic actor, it reports:
 - start spread (the chains only): the std of the motion over ``--starts`` random chain starts a^K
   (HybridDiff-TD3) or sampler noises (HybridCon-TD3), mean over points and axes: how much the
   policy's own randomness still moves the motion; and the share of those sampled motions' axes at
-  tanh(3), which is what the training loop executes.
+  tanh(3), which is what the training loop executes;
+- inward: the share of axes where the critic's dQ1/da at the deterministic motion points towards
+  the centre of the box (sign(dQ1/da) != sign(a)): where the critic would pull the actor if the
+  actor's own gradient let it.
 
 ``--untrained AGENT`` reads a freshly initialised actor and critic of the ``--preset cpu`` setting
 (seed 1) instead of a file: where the policy starts from.
@@ -95,8 +98,13 @@ def state_saturation(policy, env, seed: int, starts: int) -> dict:
             samples = actor.motion.chain(feature.expand(starts, *feature.shape), False).float()
             spread = float(samples.std(0).mean())
             sampled_saturated = float((samples.abs() >= BOUND).float().mean())
+    with torch.enable_grad():  # the critic's action gradient at the actor's motion (float32)
+        a = motion.detach().float().requires_grad_(True)
+        critic.q1_map(critic.backbone(points, flow, geo), a).sum().backward()
+    inward = float((torch.sign(a.grad) != torch.sign(a.detach())).float().mean())
     motion = motion[0].float()
     return {
+        "critic_inward": inward,
         "saturated_all": float((motion.abs() >= BOUND).float().mean()),
         "saturated_best": float((motion[best].abs() >= BOUND).float().mean()),
         "start_spread": spread,
@@ -118,9 +126,9 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     print(
         "| model | env steps | motion axes at >= tanh(3): all points | at the best point | start spread "
-        "| sampled motions' axes at >= tanh(3) |"
+        "| sampled motions' axes at >= tanh(3) | dQ1/da inward |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     policies = [(load_td3(path), path) for path in a.models]
     for name in a.untrained:
         module = load_agent(name)
@@ -140,7 +148,7 @@ def main(argv=None) -> int:
         sampled = "-" if name == "hacman" else f"{mean['sampled_saturated']:.2f}"
         print(
             f"| {label} | {step} | {mean['saturated_all']:.2f} | {mean['saturated_best']:.2f} | {spread} "
-            f"| {sampled} |",
+            f"| {sampled} | {mean['critic_inward']:.2f} |",
             flush=True,
         )
     print(f"\n{a.states} start states, every object point, the deterministic actor; {a.starts} chain starts")

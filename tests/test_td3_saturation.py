@@ -44,6 +44,7 @@ def test_untrained_actors_are_not_saturated_and_a_driven_one_is(tmp_path, capsys
         got = td3_saturation.state_saturation(policy, env, 0, 8)
         env.close()
         assert got["saturated_all"] < 0.05, name
+        assert 0.0 <= got["critic_inward"] <= 1.0, name
         if name != "hacman":
             assert got["start_spread"] > 0, name  # an untrained chain's start moves its motion
     driven = td3_saturation.load_td3(save_untrained("hybrid_diff_td3", tmp_path / "driven", saturate=True))
