@@ -11,10 +11,10 @@ read from the file name). At the most probable point i* of each of ``--states`` 
 - H(a0): the kNN (Kozachenko-Leonenko) entropy of the pre-tanh motion a^0 = mu_1 + sigma_1 z_1;
 - H(motion): the kNN entropy of the executed motion tanh(a^0);
 - the agent's own per-step estimate, -mean log pi(path) / K, the quantity tuned to -|A| = -3;
-- Diff-HySAC only: DIME's lower bound on H(a0) (REFERENCE.md section 3), the path's entropy less the
-  part the DDPM forward process q(a^1:K | a^0) explains (``dime_bound``): the estimator REFERENCE.md
-  names as the alternative. Where it sits close to the kNN H(a0) it reads the motion's entropy, so
-  a temperature tuned on it would act on the motion itself.
+- Diff-HySAC only: DIME's lower bound on H(a0), the estimator REFERENCE.md section 3 names as the
+  alternative: the path's entropy less the part the DDPM forward process q(a^1:K | a^0) explains
+  (``dime_bound``). Where it sits close to the kNN H(a0) it reads the motion's entropy, so a
+  temperature tuned on it would act on the motion itself.
 
 H(a0) close to H_last means the earlier steps' noise is erased: the motion is only as wide as the
 last step's std.

@@ -50,7 +50,8 @@ def load_agent(name: str):
 
 
 def load_td3(path: str | Path):
-    """(agent name, module, Args, actor, critic) of a --save-model or checkpoint file of a TD3 agent."""
+    """((agent name, module, Args, actor, critic), env steps) of a --save-model or checkpoint file of a
+    TD3 agent; env steps: the checkpoint's global_step, "end" for a final model."""
     path = Path(path)
     name = next((a for a in AGENTS if f"__{a}__" in path.parent.name or path.name.startswith(f"{a}.")), None)
     if name is None:
@@ -62,7 +63,7 @@ def load_td3(path: str | Path):
     _, _, _, actor, critic = build_td3(name, module, args)
     actor.load_state_dict(saved["actor"])
     critic.load_state_dict(saved["qf"])
-    return name, module, args, actor.eval(), critic.eval()
+    return (name, module, args, actor.eval(), critic.eval()), saved.get("global_step", "end")
 
 
 def build_td3(name: str, module, args, seed: int | None = None):
@@ -86,19 +87,20 @@ def state_saturation(policy, env, seed: int, starts: int) -> dict:
     points, flow = module.to_tensor({k: v[None] for k, v in obs.items()}, "cpu")
     geo = module.geometry(points, args.num_points, args.net)
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
+        spread = sampled_saturated = float("nan")
         if name == "hacman":
             motion = actor(points, flow, geo)
-        else:
-            motion = actor(points, flow, geo, deterministic=True)
-        best = int(critic.q1_map(critic.backbone(points, flow, geo), motion)[0].float().argmax())
-        spread = sampled_saturated = float("nan")
-        if name != "hacman":
-            feature = actor.backbone(points, flow, geo)[0]
+        else:  # the chains' Actor.forward, with the backbone's features kept for the sampled starts
+            feature = actor.backbone(points, flow, geo)
+            motion = actor.motion.chain(feature, True)
             torch.manual_seed(seed)
-            samples = actor.motion.chain(feature.expand(starts, *feature.shape), False).float()
+            samples = actor.motion.chain(feature[0].expand(starts, *feature.shape[1:]), False).float()
             spread = float(samples.std(0).mean())
             sampled_saturated = float((samples.abs() >= BOUND).float().mean())
-    with torch.enable_grad():  # the critic's action gradient at the actor's motion (float32)
+        best = int(critic.q1_map(critic.backbone(points, flow, geo), motion)[0].float().argmax())
+    # the critic's action gradient at the actor's motion, the critic run again in float32: its bf16
+    # features above, reused, move the inward share by up to 0.01
+    with torch.enable_grad():
         a = motion.detach().float().requires_grad_(True)
         critic.q1_map(critic.backbone(points, flow, geo), a).sum().backward()
     inward = float((torch.sign(a.grad) != torch.sign(a.detach())).float().mean())
@@ -129,17 +131,16 @@ def main(argv=None) -> int:
         "| sampled motions' axes at >= tanh(3) | dQ1/da inward |"
     )
     print("|---|---|---|---|---|---|---|")
-    policies = [(load_td3(path), path) for path in a.models]
+    policies = []
+    for path in a.models:
+        policy, step = load_td3(path)
+        policies.append((policy, f"{policy[0]} ({Path(path).parent.name})", step))
     for name in a.untrained:
         module = load_agent(name)
-        policies.append((build_td3(name, module, module.parse_args(["--preset", "cpu"]), seed=1), None))
-    for policy, path in policies:
+        policy = build_td3(name, module, module.parse_args(["--preset", "cpu"]), seed=1)
+        policies.append((policy, f"{name} (untrained, --preset cpu, seed 1)", 0))
+    for policy, label, step in policies:
         name, module, args = policy[:3]
-        if path is None:
-            label, step = f"{name} (untrained, --preset cpu, seed 1)", 0
-        else:
-            label = f"{name} ({Path(path).parent.name})"
-            step = torch.load(path, map_location="cpu", weights_only=False, mmap=True).get("global_step", "end")
         env = gym.make(args.env_id, **module.env_kwargs(args))
         per_state = [state_saturation(policy, env, s, a.starts) for s in range(a.states)]
         env.close()

@@ -39,7 +39,7 @@ def save_untrained(name: str, folder: Path, saturate: bool = False) -> Path:
 
 def test_untrained_actors_are_not_saturated_and_a_driven_one_is(tmp_path, capsys):
     for name in td3_saturation.AGENTS:
-        policy = td3_saturation.load_td3(save_untrained(name, tmp_path))
+        policy, _ = td3_saturation.load_td3(save_untrained(name, tmp_path))
         env = gym.make(policy[2].env_id, **policy[1].env_kwargs(policy[2]))
         got = td3_saturation.state_saturation(policy, env, 0, 8)
         env.close()
@@ -47,7 +47,7 @@ def test_untrained_actors_are_not_saturated_and_a_driven_one_is(tmp_path, capsys
         assert 0.0 <= got["critic_inward"] <= 1.0, name
         if name != "hacman":
             assert got["start_spread"] > 0, name  # an untrained chain's start moves its motion
-    driven = td3_saturation.load_td3(save_untrained("hybrid_diff_td3", tmp_path / "driven", saturate=True))
+    driven, _ = td3_saturation.load_td3(save_untrained("hybrid_diff_td3", tmp_path / "driven", saturate=True))
     env = gym.make(driven[2].env_id, **driven[1].env_kwargs(driven[2]))
     got = td3_saturation.state_saturation(driven, env, 0, 8)
     env.close()
