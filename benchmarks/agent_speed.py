@@ -21,25 +21,13 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import importlib.util
 import io
 import itertools
 import os
-import sys
 import tempfile
-from pathlib import Path
 
 import torch
-
-AGENTS = Path(__file__).resolve().parents[1] / "agents"
-
-
-def load_agent(name: str):
-    spec = importlib.util.spec_from_file_location(f"agent_{name}", AGENTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+from _scripts import load_agent
 
 
 def updates_per_second(

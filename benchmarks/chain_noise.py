@@ -26,18 +26,14 @@ last step's std.
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import sys
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
+from _scripts import load_script
 
-_spec = importlib.util.spec_from_file_location("bench_diversity", Path(__file__).with_name("diversity.py"))
-diversity = importlib.util.module_from_spec(_spec)
-sys.modules[_spec.name] = diversity
-_spec.loader.exec_module(diversity)
+diversity = load_script("benchmarks/diversity.py")
 
 
 def _log_normal(x: torch.Tensor, mean, std) -> torch.Tensor:

@@ -12,19 +12,14 @@ action sizes default to Hopper-v5's (11, 3); the widths to the agent's defaults.
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
+from _scripts import load_agent
 
-spec = importlib.util.spec_from_file_location("agent_diffsac", Path(__file__).resolve().parents[1] / "agents" / "diffsac.py")
-diffsac = importlib.util.module_from_spec(spec)
-sys.modules[spec.name] = diffsac
-spec.loader.exec_module(diffsac)
+diffsac = load_agent("diffsac")
 
 
 def update(actor, qf1, qf2, qf1_t, qf2_t, q_opt, a_opt_actor, log_alpha, a_opt, batch, policy: str, clip: float):

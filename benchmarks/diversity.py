@@ -46,12 +46,11 @@ fixed point from each actor's sampler (the only place the benchmark knows the th
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
-import sys
 from pathlib import Path
 
+import _scripts
 import gymnasium as gym
 import numpy as np
 import torch
@@ -59,23 +58,14 @@ import torch
 import nonprehensile_gym  # noqa: F401  (registers the env ids)
 from nonprehensile_gym.geometry import rotation_matrix, tilt_angle
 
-ROOT = Path(__file__).resolve().parents[1]
 AGENTS = ("hysac", "diff_hysac", "con_hysac")
 FLIP_ANGLE = np.deg2rad(20.0)
 """A poke that turns the up direction by more than this is a flip (the resting face changed)."""
 
 
 def load_agent(name: str):
-    """The module of ``agents/<name>.py``."""
-    if name not in AGENTS:
-        raise ValueError(f"agent: {name!r} is not one of {AGENTS} (read from the model file name)")
-    key = f"agent_{name}"
-    if key not in sys.modules:
-        spec = importlib.util.spec_from_file_location(key, ROOT / "agents" / f"{name}.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[key] = module  # dataclasses look their module up here
-        spec.loader.exec_module(module)
-    return sys.modules[key]
+    """The module of ``agents/<name>.py``, one of the three max-entropy agents this benchmark knows."""
+    return _scripts.load_agent(name, allowed=AGENTS)
 
 
 def load_policy(path: str | Path):

@@ -21,19 +21,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib.util
 import inspect
 import os
 import platform
-import sys
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
-
-ROOT = Path(__file__).resolve().parents[1]
+from _scripts import load_agent
 
 # (label, agent file, policy, overrides)
 VARIANTS = [
@@ -46,14 +42,6 @@ VARIANTS = [
     ("HybridCon-TD3", "hybrid_con_td3", "consistency 1 step", {"consistency_steps": 1}),
     ("HybridCon-TD3", "hybrid_con_td3", "consistency 2 steps", {"consistency_steps": 2}),
 ]
-
-
-def load_agent(name: str):
-    spec = importlib.util.spec_from_file_location(f"agent_{name}", ROOT / "agents" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 def act_ms(agent, args, obs, repeats: int) -> float:

@@ -28,25 +28,15 @@ evaluation's deterministic actor, it reports:
 from __future__ import annotations
 
 import argparse
-import importlib.util
-import sys
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
+from _scripts import load_agent
 
-ROOT = Path(__file__).resolve().parents[1]
 AGENTS = ("hacman", "hybrid_diff_td3", "hybrid_con_td3")
 BOUND = float(np.tanh(3.0)) - 1e-4  # tanh(3) = 0.99505, less float rounding of the clamped value
-
-
-def load_agent(name: str):
-    spec = importlib.util.spec_from_file_location(f"agent_{name}", ROOT / "agents" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 def load_td3(path: str | Path):

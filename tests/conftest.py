@@ -7,7 +7,6 @@ command that imports it when it is not on the search path.
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import os
 import sys
 from pathlib import Path
@@ -65,20 +64,10 @@ def gl_available():
     return True
 
 
-AGENTS = Path(__file__).resolve().parents[1] / "agents"
-"""The single-file agents (scripts, not a package): tests load them by path."""
-
-
-def load_agent(name: str):
-    """The module of ``agents/<name>.py``, loaded once per process."""
-    if f"agent_{name}" in sys.modules:
-        return sys.modules[f"agent_{name}"]
-    spec = importlib.util.spec_from_file_location(f"agent_{name}", AGENTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up here
-    spec.loader.exec_module(module)
-    return module
-
+# The single-file agents and the benchmarks are scripts, not a package: tests load them by path with
+# the benchmarks' own loader (appended, so that no benchmark file shadows an installed module).
+sys.path.append(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from _scripts import load_agent, load_script  # noqa: E402, F401  (re-exported to the tests)
 
 AGENT_TEST_POINTS = 64
 """Object points (and background points) of the agents' CPU test setting."""

@@ -8,10 +8,8 @@ end by termination within a few steps (so the boundary rule is exercised).
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import math
 import shutil
-import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -19,21 +17,9 @@ import numpy as np
 import pytest
 import torch
 import torch.distributions as D
+from conftest import load_agent
 
-AGENT = Path(__file__).resolve().parents[1] / "agents" / "diffsac.py"
-
-
-def load_agent():
-    if "agent_diffsac" in sys.modules:
-        return sys.modules["agent_diffsac"]
-    spec = importlib.util.spec_from_file_location("agent_diffsac", AGENT)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up here
-    spec.loader.exec_module(module)
-    return module
-
-
-diffsac = load_agent()
+diffsac = load_agent("diffsac")
 OBS, ACT = 5, 3
 SCALE, BIAS = np.array([2.0, 1.0, 0.5], np.float32), np.array([0.0, 0.5, -0.25], np.float32)
 

@@ -4,28 +4,17 @@ README)."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import load_agent, small_args
+from conftest import load_agent, load_script, small_args
 
 from nonprehensile_gym.geometry import yaw_quaternion
 
-spec = importlib.util.spec_from_file_location(
-    "bench_diversity", Path(__file__).resolve().parents[1] / "benchmarks" / "diversity.py"
-)
-diversity = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(diversity)
-spec = importlib.util.spec_from_file_location(
-    "bench_chain_noise", Path(__file__).resolve().parents[1] / "benchmarks" / "chain_noise.py"
-)
-chain_noise = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(chain_noise)
+diversity, chain_noise = load_script("benchmarks/diversity.py"), load_script("benchmarks/chain_noise.py")
 
 
 def test_mean_shift_counts_separated_blobs():

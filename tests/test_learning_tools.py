@@ -4,24 +4,13 @@ training samples (benchmarks/agent_speed.py) stay out of the project's runs/."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
+from conftest import load_script
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def load(path: str):
-    spec = importlib.util.spec_from_file_location(Path(path).stem, ROOT / path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-plot_curves, learning = load("scripts/plot_curves.py"), load("benchmarks/learning.py")
+plot_curves, learning = load_script("scripts/plot_curves.py"), load_script("benchmarks/learning.py")
 
 
 def write_run(folder: Path, values: list[float]):
@@ -70,9 +59,23 @@ def test_markdown_table_rows():
 def test_speed_samples_do_not_write_into_runs(tmp_path, monkeypatch):
     """A speed sample trains in a scratch folder: in runs/ it would become the newest folder of its
     (agent, seed), the one that learning.py --collect reads and that decides what is finished."""
-    agent_speed = load("benchmarks/agent_speed.py")
+    agent_speed = load_script("benchmarks/agent_speed.py")
     monkeypatch.chdir(tmp_path)
     ups = agent_speed.updates_per_second(
         agent_speed.load_agent("hacman"), "tiny", 32, 8, False, 4, 1, False, policy_frequency=2
     )
     assert ups > 0 and not (tmp_path / "runs").exists() and Path.cwd() == tmp_path
+
+
+def test_script_loader_serves_one_module_per_file_and_names_bad_input():
+    """benchmarks/_scripts.py: a second load is the same module (one Args class per agent), an
+    unknown agent is a ValueError that lists the agents, a missing script a FileNotFoundError."""
+    from conftest import load_agent
+
+    assert load_agent("hysac") is load_agent("hysac") is load_script("agents/hysac.py")
+    with pytest.raises(ValueError, match=r"agent: 'sac' is not one of \(.*'diff_hysac'.*'hysac'"):
+        load_agent("sac")
+    with pytest.raises(ValueError, match=r"is not one of \('hysac',\)"):
+        load_agent("hacman", allowed=("hysac",))
+    with pytest.raises(FileNotFoundError, match="path: no Python script"):
+        load_script("agents/no_such_agent.py")

@@ -3,19 +3,14 @@ past the bounds as saturated, and refuses models of other agents by name."""
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import gymnasium as gym
 import pytest
 import torch
-from conftest import load_agent, small_args
+from conftest import load_agent, load_script, small_args
 
-spec = importlib.util.spec_from_file_location(
-    "bench_td3_saturation", Path(__file__).resolve().parents[1] / "benchmarks" / "td3_saturation.py"
-)
-td3_saturation = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(td3_saturation)
+td3_saturation = load_script("benchmarks/td3_saturation.py")
 
 
 def save_untrained(name: str, folder: Path, saturate: bool = False) -> Path:

@@ -1,0 +1,59 @@
+"""Load the project's scripts (``agents/*.py``, ``benchmarks/*.py``, ``scripts/*.py``) as modules.
+
+The reference agents are single files run as scripts (CleanRL style), not a package, so the
+benchmarks and the tests that reuse their networks and update code import them by path. This is
+the one loader they share (the benchmarks as ``from _scripts import load_agent``: a benchmark run
+as ``python benchmarks/x.py`` has ``benchmarks/`` on its path; ``tests/conftest.py`` puts it there
+for the tests).
+
+Each file is executed once per process and kept in ``sys.modules`` under one name (``agent_hysac``,
+``bench_diversity``, ``script_plot_curves``): two copies of an agent would hold two different
+``Args`` classes and two sets of module globals, and ``dataclasses`` looks a class's module up in
+``sys.modules`` while it builds the class.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from types import ModuleType
+
+ROOT = Path(__file__).resolve().parents[1]
+"""The checkout: the folder holding ``agents/``, ``benchmarks/`` and ``scripts/``."""
+
+_PREFIX = {"agents": "agent_", "benchmarks": "bench_", "scripts": "script_"}
+
+
+def load_script(path: str | Path) -> ModuleType:
+    """The module of the script at ``path`` (relative to the checkout, or absolute), executed on
+    the first call and the same object on every later one."""
+    path = Path(path)
+    path = (path if path.is_absolute() else ROOT / path).resolve()
+    if not path.is_file() or path.suffix != ".py":
+        raise FileNotFoundError(f"path: no Python script at {path}")
+    key = _PREFIX.get(path.parent.name, "") + path.stem
+    if key not in sys.modules:
+        spec = importlib.util.spec_from_file_location(key, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[key] = module  # before exec: dataclasses look their module up here
+        try:
+            spec.loader.exec_module(module)
+        except BaseException:
+            del sys.modules[key]  # a half-executed module must not be served next time
+            raise
+    return sys.modules[key]
+
+
+def load_agent(name: str, allowed: Sequence[str] | None = None) -> ModuleType:
+    """The module of ``agents/<name>.py``.
+
+    allowed: the agents the caller can handle (default: every file in ``agents/``); any other name
+    is a ValueError that lists them.
+    """
+    if allowed is None:
+        allowed = sorted(p.stem for p in (ROOT / "agents").glob("*.py"))
+    if name not in allowed:
+        raise ValueError(f"agent: {name!r} is not one of {tuple(allowed)}")
+    return load_script(ROOT / "agents" / f"{name}.py")
