@@ -84,6 +84,7 @@ def read_run(run: Path) -> dict:
 
     record: dict = {"run": run.name, "wall_time_s": 0.0}
     last: dict = {}
+    series: dict[int, float] = {}  # eval step -> success; a step logged again after a resume: the later file's
     for events in sorted(run.glob("events.out.tfevents.*")):
         acc = EventAccumulator(str(events), size_guidance={"scalars": 0})
         acc.Reload()
@@ -94,6 +95,8 @@ def read_run(run: Path) -> dict:
             e = acc.Scalars(tag)[-1]
             if tag not in last or e.step >= last[tag][0]:
                 last[tag] = (e.step, e.value)
+        if "eval/train_success_rate" in acc.Tags()["scalars"]:
+            series.update((e.step, e.value) for e in acc.Scalars("eval/train_success_rate"))
     record["wall_time_s"] = round(record["wall_time_s"], 1)
     for key, tag in (
         ("final_eval_success", "eval/train_success_rate"),
@@ -105,7 +108,38 @@ def read_run(run: Path) -> dict:
     ):
         record[key] = last[tag][1] if tag in last else None
     record["env_steps"] = last["eval/train_success_rate"][0] if "eval/train_success_rate" in last else None
+    record["eval_success"] = [[step, round(series[step], 4)] for step in sorted(series)]
     return record
+
+
+def first_step_at(series: list[list[float]], bar: float) -> int | None:
+    """The first evaluation step whose success is >= bar (series: [[step, success], ...] in step
+    order), or None if none is."""
+    return next((int(step) for step, value in series if value >= bar - 1e-6), None)
+
+
+def agent_summary(records: list[dict], bar: float) -> str:
+    """Per agent, over its seeds: the final success (mean +- std over finished seeds), the first
+    evaluation step at >= bar and the peak (with its step) of each seed, and every seed's
+    evaluation series. The README's prose on "when they get there" is read from this block."""
+    lines = []
+    for agent in dict.fromkeys(r["agent"] for r in records):
+        runs = [r for r in records if r["agent"] == agent and r.get("eval_success")]
+        if not runs:
+            continue
+        done = [r["final_eval_success"] for r in runs if r["finished"]]
+        final = f"{np.mean(done):.2f} +- {np.std(done):.2f} over {len(done)} finished" if done else "no seed finished"
+        lines.append(f"{agent}: final {final}")
+        for r in runs:
+            first = first_step_at(r["eval_success"], bar)
+            peak_step, peak = max(r["eval_success"], key=lambda sv: (sv[1], -sv[0]))  # the earliest peak
+            lines.append(
+                f"  seed {r['seed']}{'' if r['finished'] else ' (running)'}:"
+                f" first >= {bar:.2f} at {f'{first / 1000:.0f}k' if first is not None else '-'},"
+                f" peak {peak:.2f} at {peak_step / 1000:.0f}k;"
+                f" {' / '.join(f'{v:.2f}' for _, v in r['eval_success'])}"
+            )
+    return "\n".join(lines)
 
 
 def markdown_table(records: list[dict]) -> str:
@@ -160,6 +194,9 @@ def main():
         "--collect", action="store_true", help="launch nothing: summarise and plot the runs already in runs/"
     )
     parser.add_argument("--random-baseline", action="store_true", help="only measure the random policy")
+    parser.add_argument(
+        "--bar", type=float, default=0.80, help="the success level whose first evaluation step is reported"
+    )
     parser.add_argument("--episodes", type=int, default=100, help="episodes of the random policy")
     parser.add_argument("--num-points", type=int, default=200, help="points of the random policy's env")
     a = parser.parse_args(argv)
@@ -223,6 +260,7 @@ def main():
     summary_path.parent.mkdir(exist_ok=True)
     summary_path.write_text(json.dumps(summary, indent=1))
     print(markdown_table(summary["runs"]))
+    print(agent_summary(summary["runs"], a.bar))
     out = ROOT / "docs" / f"learning_{a.env_id}.png"
     subprocess.run(
         [

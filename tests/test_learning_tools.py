@@ -79,3 +79,30 @@ def test_script_loader_serves_one_module_per_file_and_names_bad_input():
         load_agent("hacman", allowed=("hysac",))
     with pytest.raises(FileNotFoundError, match="path: no Python script"):
         load_script("agents/no_such_agent.py")
+
+
+def test_agent_summary_reads_the_first_step_at_the_bar_and_the_peak(tmp_path):
+    """read_run keeps every evaluation (a step logged again after a resume: the newer file's), and
+    the summary names the first step at >= the bar, the earliest peak and the final mean +- std."""
+    import time
+
+    folder = tmp_path / "Env-v0__hysac__1__100"
+    write_run(folder, [0.2, 0.85, 0.6])
+    time.sleep(1.1)  # a second event file (names carry the second), as a resumed run writes
+    from torch.utils.tensorboard import SummaryWriter
+
+    with SummaryWriter(str(folder)) as writer:
+        for step, v in ((15000, 0.7), (20000, 0.95), (25000, 0.95)):
+            writer.add_scalar("eval/train_success_rate", v, step)
+    record = {"agent": "hysac", "seed": 1, "finished": True, **learning.read_run(folder)}
+    np.testing.assert_allclose(np.array(record["eval_success"]), [[5000, 0.2], [10000, 0.85], [15000, 0.7],
+                                                                  [20000, 0.95], [25000, 0.95]], rtol=1e-5)  # fmt: skip
+    assert learning.first_step_at(record["eval_success"], 0.8) == 10000
+    assert learning.first_step_at(record["eval_success"], 0.99) is None
+    other = {**record, "seed": 2, "final_eval_success": 0.75, "eval_success": [[5000, 0.75]]}
+    running = {**record, "seed": 3, "finished": False, "eval_success": [[5000, 0.1]]}
+    lines = learning.agent_summary([record, other, running], 0.8).splitlines()
+    assert lines[0] == "hysac: final 0.85 +- 0.10 over 2 finished"
+    assert lines[1] == "  seed 1: first >= 0.80 at 10k, peak 0.95 at 20k; 0.20 / 0.85 / 0.70 / 0.95 / 0.95"
+    assert lines[2].startswith("  seed 2: first >= 0.80 at -, peak 0.75 at 5k;")
+    assert lines[3].startswith("  seed 3 (running): first >= 0.80 at -, peak 0.10 at 5k;")
