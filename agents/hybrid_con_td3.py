@@ -573,10 +573,11 @@ class ConsistencyMotion(nn.Module):
     sampled in 1-2 steps; the motion is tanh of the last output. No Gaussian around the outputs (TD3
     needs no density). Network as agents/con_hysac.py: noise-level embedding 16 -> 32 -> 16 of
     c_noise = ln(sigma) / 4 (EDM), then [c_in x, emb, f] -> Mish MLP -> F_theta (3).
-      f_theta(x, tau) = clip(c_skip(tau) x + c_out(tau) F_theta(c_in(tau) x, c_noise(tau), f), +-X0_CLIP)
+      f_theta(x, tau) = c_skip(tau) x + c_out(tau) F_theta(c_in(tau) x, c_noise(tau), f)
     Sampling (Song et al. 2023, Algorithm 1): a = f_theta(sigma_max z_0, sigma_max); then for each
-    further tau: a = f_theta(a + sqrt(tau^2 - sigma_min^2) z', tau). Training: random z; evaluation:
-    every z = 0.
+    further tau: a = f_theta(clip(a, +-X0_CLIP) + sqrt(tau^2 - sigma_min^2) z', tau). Training:
+    random z; evaluation: every z = 0. The clip acts on the outputs that are re-noised, not on the
+    last one, which is the pre-tanh action itself (see ``chain``).
     """
 
     def __init__(self, feature_dim: int, widths: tuple[int, ...], steps: int):
@@ -610,8 +611,14 @@ class ConsistencyMotion(nn.Module):
         for j, tau in enumerate(self.sigmas):
             # x = sigma_max z_0 at the first step, a + sqrt(tau^2 - sigma_min^2) z' after (Algorithm 1)
             x = SIGMA_MAX * noise(a) if j == 0 else a + (tau**2 - SIGMA_MIN**2) ** 0.5 * noise(a)
-            # clipping the predicted clean action is fine
-            a = self.consistency_map(x, tau, cond).clamp(-X0_CLIP, X0_CLIP)
+            a = self.consistency_map(x, tau, cond)
+            if j < len(self.sigmas) - 1:
+                # clipping the predicted clean action keeps the re-noised input bounded; not the last
+                # output, which is the action itself: a clamped action has zero gradient, so a
+                # deterministic policy gradient that pushes it past the clip leaves it there for good
+                # (HybridDiff-TD3's first seed-1 run: 55 % of its motion axes locked at tanh(3); README).
+                # tanh bounds the motion, as in HACMan's actor and HybridDiff-TD3's chain.
+                a = a.clamp(-X0_CLIP, X0_CLIP)
         return torch.tanh(a)
 
 

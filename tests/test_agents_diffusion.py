@@ -291,25 +291,32 @@ def test_actor_loss_reaches_every_step_of_the_chain(name):
     assert len(embeddings) == steps and all(e.grad.abs().sum() > 0 for e in embeddings)
 
 
-def test_td3_chain_never_locks_its_action_at_the_x0_clip():
-    """HybridDiff-TD3's last step returns a0_hat itself (coef_xk_1 = 0), so a clip there would be a
-    clamp of the action: past it the deterministic policy gradient is exactly zero and the motion
-    stays at tanh(X0_CLIP) for good (the first seed-1 run: 55 % of the motion axes stuck there).
-    With a noise predictor that drives a0_hat far past the clip, the motion goes beyond tanh(X0_CLIP)
-    and a function of it still has a gradient."""
-    torch.manual_seed(0)
-    m = diff_td3.Actor("tiny", N).motion
-    with torch.no_grad():
-        m.out.weight.zero_()
-        m.out.bias.fill_(-3.0)  # eps_theta = -3 everywhere: a0_hat grows past X0_CLIP by k = 1
-    feature = torch.randn(64, F_DIM)
-    for deterministic in (True, False):
-        m.zero_grad()
-        torch.manual_seed(1)
-        motion = m.chain(feature, deterministic)
-        assert motion.min() > float(np.tanh(diff_td3.X0_CLIP)) + 1e-4  # not held at tanh(X0_CLIP)
-        motion.sum().backward()
-        assert m.out.bias.grad.abs().min() > 0
+@pytest.mark.parametrize("name", ["hybrid_diff_td3", "hybrid_con_td3"])
+def test_td3_chain_never_locks_its_action_at_the_x0_clip(name):
+    """A TD3 chain's last output is the pre-tanh action itself (HybridDiff-TD3: a0_hat, as
+    coef_xk_1 = 0; HybridCon-TD3: the last consistency map), so a clip there would be a clamp of
+    the action: past it the deterministic policy gradient is exactly zero and the motion stays at
+    tanh(X0_CLIP) for good (HybridDiff-TD3's first seed-1 run: 55 % of the motion axes stuck there).
+    With a network that drives that output far past the clip, the motion goes beyond tanh(X0_CLIP)
+    and a function of it still has a gradient; for every sampler length."""
+    agent = load_agent(name)
+    for steps in (1, 2) if name == "hybrid_con_td3" else (5,):
+        torch.manual_seed(0)
+        m = agent.Actor("tiny", N, steps).motion
+        with torch.no_grad():
+            m.out.weight.zero_()
+            # HybridDiff-TD3: eps_theta = -3 everywhere, a0_hat grows past X0_CLIP by k = 1;
+            # HybridCon-TD3: F_theta = 10, c_out(tau) F_theta ~ 5 > X0_CLIP at both noise levels used
+            # (80 and 2.5; c_out ~ 0.49-0.5), yet short of float32 tanh saturation
+            m.out.bias.fill_(-3.0 if name == "hybrid_diff_td3" else 10.0)
+        feature = torch.randn(64, F_DIM)
+        for deterministic in (True, False):
+            m.zero_grad()
+            torch.manual_seed(1)
+            motion = m.chain(feature, deterministic)
+            assert motion.min() > float(np.tanh(agent.X0_CLIP)) + 1e-4, steps  # not held at tanh(X0_CLIP)
+            motion.sum().backward()
+            assert m.out.bias.grad.abs().min() > 0, steps
 
 
 def test_diff_hysac_objective_is_hysacs_with_the_chain_estimator():
