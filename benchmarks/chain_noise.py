@@ -11,6 +11,9 @@ read from the file name). At the most probable point i* of each of ``--states`` 
 - H(a0): the kNN (Kozachenko-Leonenko) entropy of the pre-tanh motion a^0 = mu_1 + sigma_1 z_1;
 - H(motion): the kNN entropy of the executed motion tanh(a^0);
 - the agent's own per-step estimate, -mean log pi(path) / K, the quantity tuned to -|A| = -3;
+- at clip: over every object point (one chain each), the share of the last step's mean's axes at the
+  x0 clip (|mu_1| = X0_CLIP = 3 pre-tanh): there the mean has zero gradient and only that step's
+  std is trained (the lock that stalled HybridDiff-TD3's first run, README);
 - Diff-HySAC only: DIME's lower bound on H(a0), the estimator REFERENCE.md section 3 names as the
   alternative: the path's entropy less the part the DDPM forward process q(a^1:K | a^0) explains
   (``dime_bound``). Where it sits close to the kNN H(a0) it reads the motion's entropy, so a
@@ -74,6 +77,7 @@ def state_noise(policy, env, seed: int, samples: int) -> dict:
         best = int(logits[0].float().argmax())  # the policy's most probable point i*
         feature = features[0, best].expand(samples, features.shape[-1])
         motion, log_prob, trace = actor.motion.chain(feature, False, trace=True)
+        every_point = actor.motion.chain(features[0], False, trace=True)[2]["mean"][-1].float()
     a0 = (trace["mean"][-1] + trace["std"][-1] * trace["z"][-1]).float().numpy()
     steps = len(trace["std"])
     return {
@@ -82,6 +86,7 @@ def state_noise(policy, env, seed: int, samples: int) -> dict:
         "h_a0": diversity.knn_entropy(a0),
         "h_motion": diversity.knn_entropy(motion.float().numpy()),
         "own_per_step": float(-log_prob.float().mean()) / steps,
+        "at_clip": float((every_point.abs() >= module.X0_CLIP - 1e-4).float().mean()),
         "dime_a0": float(dime_bound(actor.motion, trace).mean()) if name == "diff_hysac" else float("nan"),
     }
 
@@ -97,9 +102,9 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     print(
         "| model | step std, k = K .. 1 (floor) | H_last | H(a0) kNN | DIME bound on H(a0) | H(motion) kNN "
-        "| own estimate per step |"
+        "| own estimate per step | last mean at clip, every point |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for path in a.models:
         policy = diversity.load_policy(path)
         name, module, args, _ = policy
@@ -113,7 +118,8 @@ def main(argv=None) -> int:
         dime = f"{mean['dime_a0']:.2f}" if name == "diff_hysac" else "-"
         print(
             f"| {name} ({Path(path).parent.name}) | {stds} ({args.min_std}) | {mean['h_last']:.2f} | "
-            f"{mean['h_a0']:.2f} | {dime} | {mean['h_motion']:.2f} | {mean['own_per_step']:.2f} |",
+            f"{mean['h_a0']:.2f} | {dime} | {mean['h_motion']:.2f} | {mean['own_per_step']:.2f} | "
+            f"{mean['at_clip']:.2f} |",
             flush=True,
         )
     print(f"\n{a.states} states x {a.samples} chains at the policy's most probable point; entropies in nats")

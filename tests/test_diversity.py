@@ -137,6 +137,15 @@ def test_chain_noise_runs_on_untrained_chains(tmp_path, capsys):
         assert all(np.isfinite(got[k]) for k in ("h_last", "h_a0", "h_motion", "own_per_step"))
         if name == "diff_hysac":  # a lower bound (the kNN estimate has ~0.1 nat of its own error)
             assert got["dime_a0"] <= got["h_a0"] + 0.3
+        assert 0.0 <= got["at_clip"] <= 1.0
+        # a network whose output drives every last-step mean past the x0 clip reads 1.0 there
+        out = policy[3].motion.out
+        with torch.no_grad():
+            out.weight.zero_()
+            out.bias[:3] = -3.0 if name == "diff_hysac" else 20.0  # eps_theta / F_theta; the std part left
+        env = gym.make(policy[2].env_id, **policy[1].env_kwargs(policy[2]))
+        assert chain_noise.state_noise(policy, env, 0, 8)["at_clip"] == 1.0
+        env.close()
     assert chain_noise.main([models["diff_hysac"], models["con_hysac"], "--states", "1", "--samples", "16"]) == 0
     assert "H(a0) kNN" in capsys.readouterr().out
     with pytest.raises(ValueError, match="diff_hysac or con_hysac"):
