@@ -8,17 +8,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import load_script
+from conftest import load_agent, load_script
 
 plot_curves, learning = load_script("scripts/plot_curves.py"), load_script("benchmarks/learning.py")
 
 
-def write_run(folder: Path, values: list[float]):
+def write_run(folder: Path, values: list[float], first_step: int = 5000):
+    """One event file of evaluations every 5k steps from first_step (a resumed run adds another)."""
     from torch.utils.tensorboard import SummaryWriter
 
     with SummaryWriter(str(folder)) as writer:
         for i, v in enumerate(values):
-            writer.add_scalar("eval/train_success_rate", v, (i + 1) * 5000)
+            writer.add_scalar("eval/train_success_rate", v, first_step + i * 5000)
 
 
 def test_only_the_newest_folder_of_a_seed_counts(tmp_path):
@@ -70,8 +71,6 @@ def test_speed_samples_do_not_write_into_runs(tmp_path, monkeypatch):
 def test_script_loader_serves_one_module_per_file_and_names_bad_input():
     """benchmarks/_scripts.py: a second load is the same module (one Args class per agent), an
     unknown agent is a ValueError that lists the agents, a missing script a FileNotFoundError."""
-    from conftest import load_agent
-
     assert load_agent("hysac") is load_agent("hysac") is load_script("agents/hysac.py")
     with pytest.raises(ValueError, match=r"agent: 'sac' is not one of \(.*'diff_hysac'.*'hysac'"):
         load_agent("sac")
@@ -89,11 +88,7 @@ def test_agent_summary_reads_the_first_step_at_the_bar_and_the_peak(tmp_path):
     folder = tmp_path / "Env-v0__hysac__1__100"
     write_run(folder, [0.2, 0.85, 0.6])
     time.sleep(1.1)  # a second event file (names carry the second), as a resumed run writes
-    from torch.utils.tensorboard import SummaryWriter
-
-    with SummaryWriter(str(folder)) as writer:
-        for step, v in ((15000, 0.7), (20000, 0.95), (25000, 0.95)):
-            writer.add_scalar("eval/train_success_rate", v, step)
+    write_run(folder, [0.7, 0.95, 0.95], first_step=15000)
     record = {"agent": "hysac", "seed": 1, "finished": True, **learning.read_run(folder)}
     np.testing.assert_allclose(np.array(record["eval_success"]), [[5000, 0.2], [10000, 0.85], [15000, 0.7],
                                                                   [20000, 0.95], [25000, 0.95]], rtol=1e-5)  # fmt: skip
