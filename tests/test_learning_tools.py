@@ -101,3 +101,41 @@ def test_agent_summary_reads_the_first_step_at_the_bar_and_the_peak(tmp_path):
     assert lines[1] == "  seed 1: first >= 0.80 at 10k, peak 0.95 at 20k; 0.20 / 0.85 / 0.70 / 0.95 / 0.95"
     assert lines[2].startswith("  seed 2: first >= 0.80 at -, peak 0.75 at 5k;")
     assert lines[3].startswith("  seed 3 (running): first >= 0.80 at -, peak 0.10 at 5k;")
+
+
+def test_wilson_interval_known_values_and_bad_input():
+    """benchmarks/final_eval.py's 95 % interval: the textbook Wilson values (Brown, Cai and DasGupta
+    2001), inside [0, 1] and non-empty at 0 and n successes; bad counts name the argument."""
+    final_eval = load_script("benchmarks/final_eval.py")
+    for (k, n), (lo, hi) in {
+        (9, 10): (0.5958, 0.9821),
+        (17, 20): (0.6396, 0.9476),
+        (0, 10): (0.0, 0.2775),
+        (10, 10): (0.7225, 1.0),
+        (100, 200): (0.4314, 0.5686),
+    }.items():
+        assert final_eval.wilson_interval(k, n) == pytest.approx((lo, hi), abs=1e-4)
+    with pytest.raises(ValueError, match="n: need at least one episode"):
+        final_eval.wilson_interval(0, 0)
+    with pytest.raises(ValueError, match=r"successes: must be in \[0, n=10\], got 11"):
+        final_eval.wilson_interval(11, 10)
+
+
+def test_final_eval_is_the_agents_own_eval_only_and_writes_nothing_into_runs(tmp_path, monkeypatch):
+    """A saved model evaluated by final_eval.py gives, episode for episode, what the agent's own
+    --load-model --eval-only gives, from a scratch folder (no new folder in runs/)."""
+    from conftest import small_args
+
+    final_eval = load_script("benchmarks/final_eval.py")
+    agent = load_agent("hacman")
+    monkeypatch.chdir(tmp_path)
+    run_dir = Path(agent.train(small_args(agent, total_timesteps=90, learning_starts=60, save_model=True))["run_dir"])
+    model = tmp_path / run_dir / "hacman.cleanrl_model"
+    before = sorted(p.name for p in (tmp_path / "runs").iterdir())
+    got = final_eval.evaluate_model("hacman", model, episodes=3, threads=1)
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == before and Path.cwd() == tmp_path
+    ((_, own),) = agent.train(small_args(agent, load_model=str(model), eval_only=True, eval_episodes=3))["eval"]
+    assert list(got) == ["train"] and len(got["train"]["success"]) == 3
+    assert got["train"] == {"success": own["train"]["success"], "distance": own["train"]["distance"]}
+    s = final_eval.summarise(**got["train"])
+    assert s["episodes"] == 3 and s["lo"] <= s["success"] <= s["hi"]

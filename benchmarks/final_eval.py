@@ -1,0 +1,131 @@
+"""Final success of the finished learning runs, measured on many more episodes than the runs' own
+evaluations.
+
+The runs evaluate every 5k env steps on 20 (cube) or 32 (per split) episodes: enough for a learning
+curve, not to tell 0.85 from 0.95 (the 95 % interval of 17/20 is [0.64, 0.95]). This loads each
+finished run's final model (``runs/{env_id}__{agent}__{seed}__*/{agent}.cleanrl_model``, the newest
+folder of each (agent, seed), as ``learning.py --collect`` reads them) and evaluates the
+deterministic policy with the agent's own ``--load-model PATH --eval-only --eval-episodes N``, so
+the figure is that of the file a user runs. Episodes use the fixed reset seeds 100000 + episode
+(the first 20 or 32 are those of the runs' own evaluations), spread evenly over each split's
+objects. Prints per run and per agent (seeds pooled) the success rate with its Wilson 95 %
+interval and the mean final distance, and writes ``runs/final_eval_<env_id>.json``.
+
+    python benchmarks/final_eval.py --env-id PoseAlignCubePlanar-v0 --episodes 200
+    python benchmarks/final_eval.py --env-id PoseAlignPlanar-v0 --agents hacman hysac --episodes 96
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from _scripts import ROOT, load_agent, load_script
+
+AGENTS = ("hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3")
+SPLITS = ("train", "unseen_instance", "unseen_category")
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion (95 % for the default z): unlike the
+    normal approximation it stays inside [0, 1] and is not empty at 0 or n successes."""
+    if n <= 0:
+        raise ValueError(f"n: need at least one episode, got {n}")
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes: must be in [0, n={n}], got {successes}")
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def evaluate_model(agent_name: str, model: Path, episodes: int, threads: int) -> dict:
+    """{split: {"success": [0/1 per episode], "distance": [m per episode]}} of one saved model,
+    through the agent's own --eval-only (in a scratch folder: its TensorBoard writer makes a
+    runs/ folder, which in the project's runs/ would become the newest of its (agent, seed))."""
+    agent = load_agent(agent_name, AGENTS)
+    argv = ["--load-model", str(model), "--eval-only", "--eval-episodes", str(episodes)]
+    argv += ["--torch-threads", str(threads)]
+    args = agent.parse_args(argv)
+    cwd = os.getcwd()
+    with tempfile.TemporaryDirectory() as scratch, contextlib.redirect_stdout(io.StringIO()):
+        os.chdir(scratch)
+        try:
+            (_, results), = agent.train(args)["eval"]
+        finally:
+            os.chdir(cwd)
+    return {split: {"success": r["success"], "distance": r["distance"]} for split, r in results.items()}
+
+
+def summarise(success: list[float], distance: list[float]) -> dict:
+    """Success rate, its Wilson 95 % interval, mean final distance (m), episodes."""
+    k, n = int(round(sum(success))), len(success)
+    lo, hi = wilson_interval(k, n)
+    return {"success": k / n, "lo": lo, "hi": hi, "distance": float(np.mean(distance)), "episodes": n}
+
+
+def cell(s: dict) -> str:
+    return f"{s['success']:.3f} [{s['lo']:.2f}, {s['hi']:.2f}]"
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env-id", default="PoseAlignCubePlanar-v0")
+    parser.add_argument("--agents", nargs="+", default=list(AGENTS), choices=AGENTS)
+    parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
+    parser.add_argument("--episodes", type=int, default=200, help="evaluation episodes per split and run")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (1: beside learning runs)")
+    a = parser.parse_args()
+    if a.episodes < 1:
+        parser.error(f"--episodes must be >= 1, got {a.episodes}")
+    learning = load_script("benchmarks/learning.py")
+
+    runs, skipped = [], []
+    for agent in a.agents:
+        for seed in a.seeds:
+            folder = learning.run_folder(a.env_id, agent, seed)
+            model = folder / f"{agent}.cleanrl_model" if folder is not None else None
+            if model is None or not model.is_file():
+                skipped.append(f"{agent} {seed}")
+                continue
+            per_split = evaluate_model(agent, model, a.episodes, a.threads)
+            runs.append({"agent": agent, "seed": seed, "run": folder.name, "splits": per_split})
+            row = " | ".join(cell(summarise(**per_split[s])) for s in SPLITS if s in per_split)
+            print(f"{agent} seed {seed}: {row}", flush=True)
+    if skipped:
+        print(f"no final model (not finished), left out: {', '.join(skipped)}")
+    if not runs:
+        raise SystemExit(f"no finished run of {a.env_id} for {a.agents} in {ROOT / 'runs'}")
+
+    splits = [s for s in SPLITS if any(s in r["splits"] for r in runs)]
+    print(f"\n{a.env_id}: deterministic success [Wilson 95 %], {a.episodes} episodes per split and seed\n")
+    print("| agent | seeds | " + " | ".join(splits) + " | final distance (train) |")
+    print("|---|---|" + "---|" * len(splits) + "---|")
+    summary = {"env_id": a.env_id, "episodes": a.episodes, "runs": runs, "agents": {}}
+    for agent in dict.fromkeys(r["agent"] for r in runs):
+        mine = [r for r in runs if r["agent"] == agent]
+        pooled = {
+            s: summarise(
+                [x for r in mine for x in r["splits"][s]["success"]],
+                [x for r in mine for x in r["splits"][s]["distance"]],
+            )
+            for s in splits
+        }
+        summary["agents"][agent] = {"seeds": [r["seed"] for r in mine], **pooled}
+        cells = " | ".join(cell(pooled[s]) for s in splits)
+        print(f"| {agent} | {len(mine)} | {cells} | {100 * pooled['train']['distance']:.1f} cm |")
+    out = ROOT / "runs" / f"final_eval_{a.env_id}.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(summary, indent=1))
+    print(f"\nwrote {out}")
+
+
+if __name__ == "__main__":
+    main()
