@@ -104,7 +104,7 @@ def main():
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for name, runs in sorted(curves.items()):
         grid, mean, lo, hi = mean_band(runs)
-        full = sum(st[-1] >= grid[-1] - 1e-9 for st, _ in runs)  # seeds that reach the right end
+        full = int(sum(st[-1] >= grid[-1] - 1e-9 for st, _ in runs))  # seeds that reach the right end
         partial = f", {full} to {grid[-1] / 1000:.0f}k" if full < len(runs) else ""
         ax.plot(grid, mean, label=f"{name} ({len(runs)} seed{'s' * (len(runs) > 1)}{partial})")
         ax.fill_between(grid, lo, hi, alpha=0.2)

@@ -139,3 +139,16 @@ def test_final_eval_is_the_agents_own_eval_only_and_writes_nothing_into_runs(tmp
     assert got["train"] == {"success": own["train"]["success"], "distance": own["train"]["distance"]}
     s = final_eval.summarise(**got["train"])
     assert s["episodes"] == 3 and s["lo"] <= s["success"] <= s["hi"]
+
+
+def test_plot_curves_prints_the_right_end_over_the_seeds_there_and_writes_the_png(tmp_path, monkeypatch, capsys):
+    """scripts/plot_curves.py end to end on two seeds, one still running: the printed right end of
+    the band counts only the seed that got there, and the PNG is written."""
+    write_run(tmp_path / "Env-v0__hysac__1__100", [0.5, 0.6, 0.7])
+    write_run(tmp_path / "Env-v0__hysac__2__100", [0.3])
+    out = tmp_path / "curves.png"
+    monkeypatch.setattr("sys.argv", ["plot_curves.py", str(tmp_path), "--env-id", "Env-v0", "--out", str(out)])
+    plot_curves.main()
+    printed = capsys.readouterr().out
+    assert "hysac: 2 seeds; at the plot's right end (15000 env steps, 1 seed there) 0.70 [0.70, 0.70]" in printed
+    assert out.is_file() and out.stat().st_size > 1000
