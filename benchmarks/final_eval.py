@@ -6,9 +6,10 @@ curve, not to tell 0.85 from 0.95 (the 95 % interval of 17/20 is [0.64, 0.95]). 
 finished run's final model (``runs/{env_id}__{agent}__{seed}__*/{agent}.cleanrl_model``, the newest
 folder of each (agent, seed), as ``learning.py --collect`` reads them) and evaluates the
 deterministic policy with the agent's own ``--load-model PATH --eval-only --eval-episodes N``, so
-the figure is that of the file a user runs. Episodes use the fixed reset seeds 100000 + episode
-(the first 20 or 32 are those of the runs' own evaluations), spread evenly over each split's
-objects. Prints per run and per agent (seeds pooled) the success rate with its Wilson 95 %
+the figure is that of the file a user runs. Episodes use the fixed reset seeds 100000 + episode,
+spread over each split's objects in blocks: on the one-object cube set the first 20 are the runs'
+own last evaluation, episode for episode; on a set of many objects the blocks change with the
+number of episodes, and so do the episodes. Prints per run and per agent (seeds pooled) the success rate with its Wilson 95 %
 interval and the mean final distance, and writes ``runs/final_eval_<env_id>.json``.
 
     python benchmarks/final_eval.py --env-id PoseAlignCubePlanar-v0 --episodes 200
