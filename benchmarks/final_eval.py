@@ -48,7 +48,8 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
 
 
 def evaluate_model(agent_name: str, model: Path, episodes: int, threads: int) -> dict:
-    """{split: {"success": [0/1 per episode], "distance": [m per episode]}} of one saved model,
+    """{split: {"success": [0/1 per episode], "distance": [m per episode], "objects": [name per
+    episode]}} of one saved model,
     through the agent's own --eval-only (in a scratch folder: its TensorBoard writer makes a
     runs/ folder, which in the project's runs/ would become the newest of its (agent, seed))."""
     agent = load_agent(agent_name, AGENTS)
@@ -62,7 +63,7 @@ def evaluate_model(agent_name: str, model: Path, episodes: int, threads: int) ->
             (_, results), = agent.train(args)["eval"]
         finally:
             os.chdir(cwd)
-    return {split: {"success": r["success"], "distance": r["distance"]} for split, r in results.items()}
+    return {split: {k: r[k] for k in ("success", "distance", "objects")} for split, r in results.items()}
 
 
 def summarise(success: list[float], distance: list[float]) -> dict:
@@ -70,6 +71,29 @@ def summarise(success: list[float], distance: list[float]) -> dict:
     k, n = int(round(sum(success))), len(success)
     lo, hi = wilson_interval(k, n)
     return {"success": k / n, "lo": lo, "hi": hi, "distance": float(np.mean(distance)), "episodes": n}
+
+
+def measured(split: dict) -> dict:
+    """The success and distance lists of one split's results (without the object names)."""
+    return {"success": split["success"], "distance": split["distance"]}
+
+
+def category_rates(runs: list[dict], splits: list[str]) -> dict:
+    """{agent: {split: {category: (success rate, episodes)}}}, seeds pooled; an object's category
+    is its name without the instance number (``mug_00`` -> ``mug``)."""
+    rates: dict = {}
+    for r in runs:
+        for split in splits:
+            res = r["splits"].get(split)
+            if res is None:
+                continue
+            cats = rates.setdefault(r["agent"], {}).setdefault(split, {})
+            for name, ok in zip(res["objects"], res["success"]):
+                cats.setdefault(name.rsplit("_", 1)[0], []).append(ok)
+    return {
+        agent: {split: {c: (float(np.mean(v)), len(v)) for c, v in sorted(cats.items())} for split, cats in per.items()}
+        for agent, per in rates.items()
+    }
 
 
 def cell(s: dict) -> str:
@@ -98,7 +122,7 @@ def main():
                 continue
             per_split = evaluate_model(agent, model, a.episodes, a.threads)
             runs.append({"agent": agent, "seed": seed, "run": folder.name, "splits": per_split})
-            row = " | ".join(cell(summarise(**per_split[s])) for s in SPLITS if s in per_split)
+            row = " | ".join(cell(summarise(**measured(per_split[s]))) for s in SPLITS if s in per_split)
             print(f"{agent} seed {seed}: {row}", flush=True)
     if skipped:
         print(f"no final model (not finished), left out: {', '.join(skipped)}")
@@ -122,6 +146,13 @@ def main():
         summary["agents"][agent] = {"seeds": [r["seed"] for r in mine], **pooled}
         cells = " | ".join(cell(pooled[s]) for s in splits)
         print(f"| {agent} | {len(mine)} | {cells} | {100 * pooled['train']['distance']:.1f} cm |")
+    by_category = category_rates(runs, splits)
+    if any(len(cats) > 1 for per_split in by_category.values() for cats in per_split.values()):
+        print("\nper category (seeds pooled): success (episodes)")
+        for agent, per_split in by_category.items():
+            for split, cats in per_split.items():
+                print(f"{agent} {split}: " + ", ".join(f"{c} {v:.2f} ({n})" for c, (v, n) in cats.items()))
+        summary["by_category"] = by_category
     out = ROOT / "runs" / f"final_eval_{a.env_id}.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(summary, indent=1))

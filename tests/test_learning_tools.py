@@ -136,8 +136,9 @@ def test_final_eval_is_the_agents_own_eval_only_and_writes_nothing_into_runs(tmp
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == before and Path.cwd() == tmp_path
     ((_, own),) = agent.train(small_args(agent, load_model=str(model), eval_only=True, eval_episodes=3))["eval"]
     assert list(got) == ["train"] and len(got["train"]["success"]) == 3
-    assert got["train"] == {"success": own["train"]["success"], "distance": own["train"]["distance"]}
-    s = final_eval.summarise(**got["train"])
+    assert got["train"] == {k: own["train"][k] for k in ("success", "distance", "objects")}
+    assert got["train"]["objects"] == ["cube"] * 3
+    s = final_eval.summarise(**final_eval.measured(got["train"]))
     assert s["episodes"] == 3 and s["lo"] <= s["success"] <= s["hi"]
 
 
@@ -152,3 +153,13 @@ def test_plot_curves_prints_the_right_end_over_the_seeds_there_and_writes_the_pn
     printed = capsys.readouterr().out
     assert "hysac: 2 seeds; at the plot's right end (15000 env steps, 1 seed there) 0.70 [0.70, 0.70]" in printed
     assert out.is_file() and out.stat().st_size > 1000
+
+
+def test_final_eval_category_rates_pool_seeds_per_category():
+    """An object's category is its name without the instance number; seeds pool per agent."""
+    final_eval = load_script("benchmarks/final_eval.py")
+    runs = [
+        {"agent": "hacman", "splits": {"train": {"success": [1.0, 0.0, 1.0], "objects": ["mug_00", "mug_01", "bowl_00"]}}},
+        {"agent": "hacman", "splits": {"train": {"success": [0.0], "objects": ["bowl_00"]}}},
+    ]
+    assert final_eval.category_rates(runs, ["train"]) == {"hacman": {"train": {"bowl": (0.5, 2), "mug": (0.5, 2)}}}
