@@ -3,16 +3,22 @@
     MUJOCO_GL=egl python scripts/record_episode.py --env-id PoseAlignCubePlanar-v0 \\
         --policy scripted --out episode.gif
     MUJOCO_GL=egl python scripts/record_episode.py --env-id PoseAlign6D-v0 --policy random --out episode.mp4
+    # a trained agent's deterministic (evaluation) policy, on the task and object of your choice
+    MUJOCO_GL=egl python scripts/record_episode.py --policy runs/<run>/hacman.cleanrl_model \
+        --split unseen_category --object tape_00 --seed 100000 --out tape.gif
 
 Frames: the scene after reset, then for each step the frames rendered DURING the poke
 (``render_poke_fps`` frames per simulated second: approach, pushes, retreat, settling),
 then the scene after it. The video plays ``--speed`` times faster than simulated time.
-Recording does not change the episode (tested).
+Recording does not change the episode (tested). A trained policy (``--policy PATH`` of any hybrid
+agent's ``--save-model`` file) acts as in the agent's own evaluation, on the task, point count and
+camera it was trained with: seed 100000 + k and ``--object`` give evaluation episode k (tested).
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -23,21 +29,65 @@ from nonprehensile_gym.policies import planar_push_policy
 from nonprehensile_gym.rendering import save_video
 
 POLICIES = ("scripted", "random")
+TD3_AGENTS = ("hacman", "hybrid_diff_td3", "hybrid_con_td3")  # their location is the critic's argmax
+SAC_AGENTS = ("hysac", "diff_hysac", "con_hysac")
 
 
-def record(env_id: str, policy: str, seed: int, fps: float, size: tuple[int, int], **env_kwargs) -> tuple[list, dict]:
-    """Frames (H, W, 3) uint8 of one episode and its last info."""
-    if policy not in POLICIES:
-        raise ValueError(f"policy: unknown {policy!r}; valid: {list(POLICIES)}")
+def trained_policy(path: str | Path):
+    """(policy, env id, env kwargs) of a hybrid agent's ``--save-model`` file: policy(obs) -> the
+    action its evaluation takes (deterministic), and the task and env arguments it was trained with."""
+    import torch
+
+    sys.path.append(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from _scripts import load_agent
+
+    path = Path(path)
+    name = path.name.split(".")[0]
+    module = load_agent(name, TD3_AGENTS + SAC_AGENTS)
+    args = module.parse_args(["--load-model", str(path), "--eval-only"])  # the saved arguments
+    model = torch.load(path, map_location="cpu", weights_only=False)
+    if args.torch_threads:  # as the agent's evaluation ran
+        torch.set_num_threads(args.torch_threads)
+    # the extra Actor arguments, as each agent's train() passes them: the chain's steps, and the SAC
+    # chains' std floor
+    steps = {"diff_hysac": "diffusion_steps", "hybrid_diff_td3": "diffusion_steps"}
+    steps |= {"con_hysac": "consistency_steps", "hybrid_con_td3": "consistency_steps"}
+    chain = () if name not in steps else (getattr(args, steps[name]),) + ((args.min_std,) if name in SAC_AGENTS else ())
+    actor, qf = module.Actor(args.net, args.num_points, *chain), module.TwinCritic(args.net, args.num_points)
+    actor.load_state_dict(model["actor"]), qf.load_state_dict(model["qf"])
+    actor.eval(), qf.eval()
+
+    @torch.no_grad()
+    def policy(obs: dict) -> dict:
+        points, flow = module.to_tensor(obs, "cpu")
+        if name in TD3_AGENTS:
+            location, motion = module.act(actor, qf, points[None], flow[None], args, None)
+        else:
+            location, motion = module.act(actor, points[None], flow[None], args, deterministic=True)
+        return {"location": int(location[0]), "motion": motion[0]}
+
+    return policy, args.env_id, module.env_kwargs(args)
+
+
+def record(
+    env_id: str, policy, seed: int, fps: float, size: tuple[int, int], obj: str | None = None, **env_kwargs
+) -> tuple[list, dict]:
+    """Frames (H, W, 3) uint8 of one episode and its last info. policy: "scripted", "random" or a
+    callable obs -> action (``trained_policy``); obj: the object to reset to (default: the env's draw)."""
+    if not callable(policy) and policy not in POLICIES:
+        raise ValueError(f"policy: unknown {policy!r}; valid: {list(POLICIES)} or a .cleanrl_model path")
     env = gym.make(env_id, render_mode="rgb_array", render_size=size, render_poke_fps=fps, include_normals=True,
                    **env_kwargs)  # fmt: skip
     rng = np.random.default_rng(seed)
     env.action_space.seed(seed)
-    obs, info = env.reset(seed=seed)
+    obs, info = env.reset(seed=seed, options=None if obj is None else {"object": obj})
     frames = [env.render()]
     done = False
     while not done:
-        action = planar_push_policy(obs, rng) if policy == "scripted" else env.action_space.sample()
+        if callable(policy):
+            action = policy(obs)
+        else:
+            action = planar_push_policy(obs, rng) if policy == "scripted" else env.action_space.sample()
         obs, _, terminated, truncated, info = env.step(action)
         frames.extend(info["poke_frames"])
         frames.append(env.render())
@@ -48,8 +98,14 @@ def record(env_id: str, policy: str, seed: int, fps: float, size: tuple[int, int
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--env-id", default="PoseAlignCubePlanar-v0")
-    parser.add_argument("--policy", choices=POLICIES, default="scripted")
+    parser.add_argument("--env-id", default=None, help="default: the model's task, else PoseAlignCubePlanar-v0")
+    parser.add_argument(
+        "--policy", default="scripted", help="scripted | random | PATH of a hybrid agent's .cleanrl_model"
+    )
+    parser.add_argument("--object", default=None, help="the object to reset to, e.g. mug_00 (default: drawn)")
+    parser.add_argument(
+        "--split", default=None, help="train | unseen_instance | unseen_category (default: the id's, train)"
+    )
     parser.add_argument("--out", type=Path, default=Path("episode.gif"), help=".gif or .mp4")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fps", type=float, default=10.0, help="frames per simulated second during a poke")
@@ -57,8 +113,17 @@ def main() -> None:
     parser.add_argument("--size", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
     parser.add_argument("--object-set", default=None, help="e.g. housekeep44 (default: the id's)")
     args = parser.parse_args()
-    kwargs = {} if args.object_set is None else {"object_set": args.object_set}
-    frames, info = record(args.env_id, args.policy, args.seed, args.fps, tuple(args.size), **kwargs)
+    policy, env_id, kwargs = args.policy, "PoseAlignCubePlanar-v0", {}
+    if policy not in POLICIES:
+        if not Path(policy).is_file():
+            parser.error(f"--policy: {policy!r} is neither one of {list(POLICIES)} nor a model file")
+        policy, env_id, kwargs = trained_policy(policy)
+    env_id = args.env_id or env_id
+    if args.object_set is not None:
+        kwargs["object_set"] = args.object_set
+    if args.split is not None:
+        kwargs["split"] = args.split
+    frames, info = record(env_id, policy, args.seed, args.fps, tuple(args.size), args.object, **kwargs)
     path = save_video(frames, args.out, fps=args.fps * args.speed)
     print(f"{path}: {len(frames)} frames; {info['object']}, success {info['is_success']}, "
           f"final distance {info['distance'] * 100:.1f} cm")

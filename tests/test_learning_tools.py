@@ -163,3 +163,24 @@ def test_final_eval_category_rates_pool_seeds_per_category():
         {"agent": "hacman", "splits": {"train": {"success": [0.0], "objects": ["bowl_00"]}}},
     ]
     assert final_eval.category_rates(runs, ["train"]) == {"hacman": {"train": {"bowl": (0.5, 2), "mug": (0.5, 2)}}}
+
+
+@pytest.mark.parametrize("name", ["hacman", "hysac"])  # a critic's location and an actor's
+def test_a_recorded_trained_episode_is_the_agents_own_evaluation_episode(name, tmp_path, monkeypatch, gl_available):
+    """scripts/record_episode.py --policy MODEL: seed 100000 and the object give the agent's own first
+    evaluation episode (its final distance to the bit), on the env arguments the model was trained with."""
+    from conftest import small_args
+
+    record_episode = load_script("scripts/record_episode.py")
+    agent = load_agent(name)
+    monkeypatch.chdir(tmp_path)
+    run_dir = Path(agent.train(small_args(agent, total_timesteps=90, learning_starts=60, save_model=True))["run_dir"])
+    model = tmp_path / run_dir / f"{name}.cleanrl_model"
+    ((_, own),) = agent.train(small_args(agent, load_model=str(model), eval_only=True, eval_episodes=1))["eval"]
+    policy, env_id, kwargs = record_episode.trained_policy(model)
+    assert env_id == "PoseAlignCubePlanar-v0" and kwargs["num_points"] == 64
+    frames, info = record_episode.record(env_id, policy, 100_000, 5.0, (24, 32), "cube", **kwargs)
+    assert info["distance"] == own["train"]["distance"][0] and float(info["is_success"]) == own["train"]["success"][0]
+    assert len(frames) > 2 and frames[0].shape == (24, 32, 3)
+    with pytest.raises(ValueError, match="policy: unknown 'greedy'"):
+        record_episode.record(env_id, "greedy", 0, 5.0, (24, 32))
