@@ -184,3 +184,29 @@ def test_a_recorded_trained_episode_is_the_agents_own_evaluation_episode(name, t
     assert len(frames) > 2 and frames[0].shape == (24, 32, 3)
     with pytest.raises(ValueError, match="policy: unknown 'greedy'"):
         record_episode.record(env_id, "greedy", 0, 5.0, (24, 32))
+
+
+def test_face_angle_and_a_replay_that_is_the_agents_own_evaluation(tmp_path, monkeypatch):
+    """benchmarks/face_changes.py: the angle between up directions in the object frame (0 for the
+    goal's own pose, 90 deg for a quarter turn about x, 180 upside down, not changed by a turn about
+    the vertical); its replay of evaluation episodes has the agent's own successes and distances."""
+    from conftest import small_args
+
+    face = load_script("benchmarks/face_changes.py")
+    goal = [0.1, 0.0, 0.02, 1.0, 0.0, 0.0, 0.0]
+    c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)  # half angles of quarter turns
+    assert face.face_angle(goal, goal) == pytest.approx(0.0, abs=1e-6)
+    assert face.face_angle([0, 0, 0, c, s, 0, 0], goal) == pytest.approx(90.0)
+    assert face.face_angle([0, 0, 0, 0, 1, 0, 0], goal) == pytest.approx(180.0)
+    assert face.face_angle([0.3, 0.2, 0.02, c, 0, 0, s], goal) == pytest.approx(0.0, abs=1e-6)  # about z
+    agent = load_agent("hacman")
+    monkeypatch.chdir(tmp_path)
+    run_dir = Path(agent.train(small_args(agent, total_timesteps=90, learning_starts=60, save_model=True))["run_dir"])
+    model = tmp_path / run_dir / "hacman.cleanrl_model"
+    ((_, own),) = agent.train(small_args(agent, load_model=str(model), eval_only=True, eval_episodes=3))["eval"]
+    eps = face.replay(model, "train", 3)
+    assert [e["success"] for e in eps] == [bool(x) for x in own["train"]["success"]]
+    assert [e["distance"] for e in eps] == own["train"]["distance"]
+    assert all(len(e["angles"]) >= 1 and face.classify(e) in ("success", "off_face", "on_face") for e in eps)
+    with pytest.raises(ValueError, match=r"objects: \['mug_00'\] not in the 'train' split"):
+        face.replay(model, "train", 3, ["mug_00"])
