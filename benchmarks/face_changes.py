@@ -100,6 +100,13 @@ def main():
         misses = ", ".join(f"{100 * e['distance']:.1f}" for e in on) or "-"
         pokes = ", ".join(map(str, left)) or "-"
         print(f"| {name} | {len(mine)} | {ok} | {len(off)} (poke {pokes}) | {len(on)} ({misses} cm) |")
+    kinds = [classify(e) for e in eps]
+    on_distance = [e["distance"] for e in eps if classify(e) == "on_face"]
+    print(
+        f"all: {len(eps)} episodes, {kinds.count('success')} successes, {kinds.count('off_face')} failures off"
+        f" the goal's face, {kinds.count('on_face')} on it"
+        + (f" (median final distance {100 * np.median(on_distance):.1f} cm)" if on_distance else "")
+    )
 
 
 if __name__ == "__main__":
