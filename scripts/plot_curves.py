@@ -111,7 +111,7 @@ def main():
         # the band's right end, over the seeds that reach it; benchmarks/learning.py's per-agent
         # block gives the final success over the finished seeds (the same once all have finished)
         print(
-            f"{name}: {len(runs)} seeds; at the plot's right end ({grid[-1]:.0f} env steps, {full} seed"
+            f"{name}: {len(runs)} seed{'s' * (len(runs) != 1)}; at the plot's right end ({grid[-1]:.0f} env steps, {full} seed"
             f"{'s' * (full != 1)} there) {mean[-1]:.2f} [{lo[-1]:.2f}, {hi[-1]:.2f}]"
         )
     scripted = a.scripted if a.scripted is not None else SCRIPTED.get(a.env_id)
