@@ -14,9 +14,12 @@ Each file is executed once per process and kept in ``sys.modules`` under one nam
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
+import os
 import sys
-from collections.abc import Sequence
+import tempfile
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from types import ModuleType
 
@@ -57,3 +60,28 @@ def load_agent(name: str, allowed: Sequence[str] | None = None) -> ModuleType:
     if name not in allowed:
         raise ValueError(f"agent: {name!r} is not one of {tuple(allowed)}")
     return load_script(ROOT / "agents" / f"{name}.py")
+
+
+ACTOR_FIELDS = ("diffusion_steps", "consistency_steps", "min_std")
+"""The Args fields an agent file passes to its Actor after (net, N), in this order, where it has them."""
+
+
+def build_actor(module: ModuleType, args):
+    """A freshly initialised actor of an agent file, as its ``train()`` builds it: ``Actor(net, N)``,
+    then the chain's steps and, for the SAC chains, the std floor (``ACTOR_FIELDS``)."""
+    return module.Actor(args.net, args.num_points, *(getattr(args, f) for f in ACTOR_FIELDS if hasattr(args, f)))
+
+
+@contextlib.contextmanager
+def in_scratch_folder() -> Iterator[Path]:
+    """Work in a temporary folder, removed afterwards, and come back. The agents' ``train()``
+    writes ``runs/{run_name}`` into the working folder (its TensorBoard writer, also under
+    ``--eval-only``): a benchmark's short run in the project's ``runs/`` would become the newest
+    folder of its (agent, seed), the one ``learning.py --collect`` reads."""
+    cwd = os.getcwd()
+    with tempfile.TemporaryDirectory() as scratch:
+        os.chdir(scratch)
+        try:
+            yield Path(scratch)
+        finally:
+            os.chdir(cwd)

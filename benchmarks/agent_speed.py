@@ -23,11 +23,9 @@ import contextlib
 import dataclasses
 import io
 import itertools
-import os
-import tempfile
 
 import torch
-from _scripts import load_agent
+from _scripts import in_scratch_folder, load_agent
 
 
 def updates_per_second(
@@ -59,15 +57,8 @@ def updates_per_second(
         bf16=bf16,
         policy_frequency=policy_frequency or agent.Args().policy_frequency,
     )
-    # in a scratch folder: train() writes runs/{run_name}, and a speed sample in the project's runs/
-    # would become the newest folder of its (agent, seed), the one learning.py --collect reads
-    cwd = os.getcwd()
-    with tempfile.TemporaryDirectory() as scratch:
-        os.chdir(scratch)
-        try:
-            return agent.train(args)["updates_per_second"]
-        finally:
-            os.chdir(cwd)
+    with in_scratch_folder():  # not in the project's runs/
+        return agent.train(args)["updates_per_second"]
 
 
 def steady_updates_per_second(agent, updates: int, **kwargs) -> float:

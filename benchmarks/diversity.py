@@ -56,11 +56,9 @@ import numpy as np
 import torch
 
 import nonprehensile_gym  # noqa: F401  (registers the env ids)
-from nonprehensile_gym.geometry import rotation_matrix, tilt_angle
+from nonprehensile_gym.geometry import FACE_CHANGE_ANGLE, rotation_matrix, tilt_angle
 
 AGENTS = ("hysac", "diff_hysac", "con_hysac")
-FLIP_ANGLE = np.deg2rad(20.0)
-"""A poke that turns the up direction by more than this is a flip (the resting face changed)."""
 
 
 def load_agent(name: str):
@@ -76,18 +74,9 @@ def load_policy(path: str | Path):
     model = torch.load(path, map_location="cpu", weights_only=False)
     fields = {f for f in module.Args.__dataclass_fields__}
     args = module.Args(**{k: v for k, v in model["args"].items() if k in fields})
-    actor = build_actor(name, module, args)
+    actor = _scripts.build_actor(module, args)
     actor.load_state_dict(model["actor"])
     return name, module, args, actor.eval()
-
-
-def build_actor(name: str, module, args) -> torch.nn.Module:
-    """The actor as the agent file builds it from its Args."""
-    if name == "hysac":
-        return module.Actor(args.net, args.num_points)
-    if name == "diff_hysac":
-        return module.Actor(args.net, args.num_points, args.diffusion_steps, args.min_std)
-    return module.Actor(args.net, args.num_points, args.consistency_steps, args.min_std)
 
 
 @torch.no_grad()
@@ -171,7 +160,7 @@ def mean_shift_modes(x: np.ndarray, bandwidth: float, min_share: float, iters: i
 
 def poke_kind(quat_before: np.ndarray, quat_after: np.ndarray) -> str:
     """``flip`` when the resting face changed (up direction turned > 20 deg), else ``push``."""
-    return "flip" if tilt_angle(quat_before, quat_after) > FLIP_ANGLE else "push"
+    return "flip" if tilt_angle(quat_before, quat_after) > FACE_CHANGE_ANGLE else "push"
 
 
 def contact_octant(contact: np.ndarray, pose: np.ndarray) -> str:

@@ -4,8 +4,8 @@ Replays the agent's own evaluation episodes (reset seed 100000 + k, the objects 
 split in blocks as the agents' ``evaluate`` does, so episode k is episode k of
 ``benchmarks/final_eval.py`` with the same ``--episodes``) with the deterministic policy of a
 saved model, and after every poke measures the angle between the object's up direction and the
-goal's, both seen in the object frame. Above 20 deg (``diversity.py``'s flip rule) the object
-rests on another face than the goal's; on planar goals (start and goal on one face) that is a
+goal's, both seen in the object frame (``tilt_angle``). Above 20 deg (``FACE_CHANGE_ANGLE``, the
+rule of ``primitive.py`` and ``diversity.py``) the object rests on another face than the goal's; on planar goals (start and goal on one face) that is a
 face change, which pushing alone cannot undo. Prints per object: episodes, successes, failures
 off the goal's face at the end (with the poke that first left it), failures on the goal's face
 (with their final distances).
@@ -20,25 +20,20 @@ import argparse
 from pathlib import Path
 
 import gymnasium as gym
-import mujoco
 import numpy as np
 from _scripts import load_script
 
-FACE_ANGLE = 20.0
-"""deg: above it the object rests on another face than the goal's (diversity.py's flip rule)."""
+import nonprehensile_gym  # noqa: F401  (registers the env ids)
+from nonprehensile_gym.geometry import FACE_CHANGE_ANGLE, tilt_angle
 
-
-def up_in_object_frame(pose) -> np.ndarray:
-    """World up (0, 0, 1) in the frame of a pose (x, y, z, qw, qx, qy, qz): (3,) unit vector."""
-    rot = np.zeros(9)
-    mujoco.mju_quat2Mat(rot, np.asarray(pose[3:7], dtype=np.float64))
-    return rot.reshape(3, 3).T @ np.array([0.0, 0.0, 1.0])
+FACE_ANGLE = float(np.degrees(FACE_CHANGE_ANGLE))
+"""deg: above it the object rests on another face than the goal's."""
 
 
 def face_angle(pose, goal_pose) -> float:
-    """deg between the up directions of a pose and the goal pose, each in the object's frame."""
-    cos = float(np.clip(up_in_object_frame(pose) @ up_in_object_frame(goal_pose), -1.0, 1.0))
-    return float(np.degrees(np.arccos(cos)))
+    """deg between the up directions of two poses (x, y, z, qw, qx, qy, qz), each in the object's
+    frame: how far apart their resting faces are, whatever the yaw."""
+    return float(np.degrees(tilt_angle(np.asarray(pose)[3:7], np.asarray(goal_pose)[3:7])))
 
 
 def replay(model: Path, split: str, episodes: int, objects: list[str] | None = None) -> list[dict]:
@@ -61,10 +56,8 @@ def replay(model: Path, split: str, episodes: int, objects: list[str] | None = N
             obs, _, terminated, truncated, info = env.step(policy(obs))
             angles.append(face_angle(info["object_pose"], goal))
             done = terminated or truncated
-        out.append(
-            {"episode": k, "object": name, "success": bool(info["is_success"]), "distance": float(info["distance"]),
-             "angles": angles}  # fmt: skip
-        )
+        success, distance = bool(info["is_success"]), float(info["distance"])
+        out.append({"episode": k, "object": name, "success": success, "distance": distance, "angles": angles})
     env.close()
     return out
 
@@ -91,17 +84,17 @@ def main():
     print(f"{a.model}: {a.split}, {a.episodes} evaluation episodes, face change above {FACE_ANGLE:.0f} deg")
     print("| object | episodes | success | failed off the goal's face (first left at poke) | failed on it (final distance) |")
     print("|---|---|---|---|---|")
+    kinds = [classify(e) for e in eps]
     for name in dict.fromkeys(e["object"] for e in eps):
-        mine = [e for e in eps if e["object"] == name]
-        off = [e for e in mine if classify(e) == "off_face"]
-        on = [e for e in mine if classify(e) == "on_face"]
+        mine = [(e, kind) for e, kind in zip(eps, kinds) if e["object"] == name]
+        off = [e for e, kind in mine if kind == "off_face"]
+        on = [e for e, kind in mine if kind == "on_face"]
         left = [1 + next(i for i, x in enumerate(e["angles"]) if x > FACE_ANGLE) for e in off]
-        ok = sum(classify(e) == "success" for e in mine)
+        ok = sum(kind == "success" for _, kind in mine)
         misses = ", ".join(f"{100 * e['distance']:.1f}" for e in on) or "-"
         pokes = ", ".join(map(str, left)) or "-"
         print(f"| {name} | {len(mine)} | {ok} | {len(off)} (poke {pokes}) | {len(on)} ({misses} cm) |")
-    kinds = [classify(e) for e in eps]
-    on_distance = [e["distance"] for e in eps if classify(e) == "on_face"]
+    on_distance = [e["distance"] for e, kind in zip(eps, kinds) if kind == "on_face"]
     print(
         f"all: {len(eps)} episodes, {kinds.count('success')} successes, {kinds.count('off_face')} failures off"
         f" the goal's face, {kinds.count('on_face')} on it"

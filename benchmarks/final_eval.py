@@ -23,12 +23,10 @@ import contextlib
 import io
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
-from _scripts import ROOT, load_agent, load_script
+from _scripts import ROOT, in_scratch_folder, load_agent, load_script
 
 AGENTS = ("hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3")
 SPLITS = ("train", "unseen_instance", "unseen_category")
@@ -49,33 +47,21 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
 
 def evaluate_model(agent_name: str, model: Path, episodes: int, threads: int) -> dict:
     """{split: {"success": [0/1 per episode], "distance": [m per episode], "objects": [name per
-    episode]}} of one saved model,
-    through the agent's own --eval-only (in a scratch folder: its TensorBoard writer makes a
-    runs/ folder, which in the project's runs/ would become the newest of its (agent, seed))."""
+    episode]}} of one saved model, through the agent's own --eval-only (in a scratch folder)."""
     agent = load_agent(agent_name, AGENTS)
     argv = ["--load-model", str(model), "--eval-only", "--eval-episodes", str(episodes)]
     argv += ["--torch-threads", str(threads)]
     args = agent.parse_args(argv)
-    cwd = os.getcwd()
-    with tempfile.TemporaryDirectory() as scratch, contextlib.redirect_stdout(io.StringIO()):
-        os.chdir(scratch)
-        try:
-            (_, results), = agent.train(args)["eval"]
-        finally:
-            os.chdir(cwd)
+    with in_scratch_folder(), contextlib.redirect_stdout(io.StringIO()):
+        ((_, results),) = agent.train(args)["eval"]
     return {split: {k: r[k] for k in ("success", "distance", "objects")} for split, r in results.items()}
 
 
 def summarise(success: list[float], distance: list[float]) -> dict:
     """Success rate, its Wilson 95 % interval, mean final distance (m), episodes."""
-    k, n = int(round(sum(success))), len(success)
+    k, n = round(sum(success)), len(success)
     lo, hi = wilson_interval(k, n)
     return {"success": k / n, "lo": lo, "hi": hi, "distance": float(np.mean(distance)), "episodes": n}
-
-
-def measured(split: dict) -> dict:
-    """The success and distance lists of one split's results (without the object names)."""
-    return {"success": split["success"], "distance": split["distance"]}
 
 
 def category_rates(runs: list[dict], splits: list[str]) -> dict:
@@ -122,7 +108,9 @@ def main():
                 continue
             per_split = evaluate_model(agent, model, a.episodes, a.threads)
             runs.append({"agent": agent, "seed": seed, "run": folder.name, "splits": per_split})
-            row = " | ".join(cell(summarise(**measured(per_split[s]))) for s in SPLITS if s in per_split)
+            row = " | ".join(
+                cell(summarise(per_split[s]["success"], per_split[s]["distance"])) for s in SPLITS if s in per_split
+            )
             print(f"{agent} seed {seed}: {row}", flush=True)
     if skipped:
         print(f"no final model (not finished), left out: {', '.join(skipped)}")

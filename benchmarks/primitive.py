@@ -56,13 +56,12 @@ import numpy as np
 
 from nonprehensile_gym.arena import BIN_CENTER
 from nonprehensile_gym.config import TaskConfig
-from nonprehensile_gym.geometry import rotation_angle, tilt_angle
+from nonprehensile_gym.geometry import FACE_CHANGE_ANGLE, rotation_angle, tilt_angle
 from nonprehensile_gym.objects import load_object_set
 from nonprehensile_gym.observation import ObservationError
 from nonprehensile_gym.primitive import FrameHook
 from nonprehensile_gym.task import PoseAlignTask
 
-FACE_ANGLE = np.deg2rad(20.0)
 HEIGHT_CHANGE = 0.003  # m
 SLIDE_DISTANCE = 0.01  # m
 SLIDE_YAW = np.deg2rad(10.0)
@@ -122,7 +121,7 @@ def classify(before: tuple[np.ndarray, np.ndarray], after: tuple[np.ndarray, np.
     (p0, q0), (p1, q1) = before, after
     tilt = tilt_angle(q0, q1)
     dz = p1[2] - p0[2]
-    if tilt > FACE_ANGLE:
+    if tilt > FACE_CHANGE_ANGLE:
         return "raise" if dz > HEIGHT_CHANGE else "topple" if dz < -HEIGHT_CHANGE else "roll"
     if np.linalg.norm(p1[:2] - p0[:2]) > SLIDE_DISTANCE or rotation_angle(q0, q1) > SLIDE_YAW:
         return "slide"

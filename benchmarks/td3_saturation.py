@@ -33,7 +33,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-from _scripts import load_agent
+from _scripts import build_actor, load_agent
 
 AGENTS = ("hacman", "hybrid_diff_td3", "hybrid_con_td3")
 BOUND = float(np.tanh(3.0)) - 1e-4  # tanh(3) = 0.99505, less float rounding of the clamped value
@@ -61,10 +61,7 @@ def build_td3(name: str, module, args, seed: int | None = None):
     (torch seeded with ``seed`` first, when given)."""
     if seed is not None:
         torch.manual_seed(seed)
-    if name == "hacman":
-        actor = module.Actor(args.net, args.num_points)
-    else:
-        actor = module.Actor(args.net, args.num_points, getattr(args, "diffusion_steps", None) or args.consistency_steps)
+    actor = build_actor(module, args)
     critic = module.TwinCritic(args.net, args.num_points)
     return name, module, args, actor.eval(), critic.eval()
 

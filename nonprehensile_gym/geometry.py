@@ -79,6 +79,11 @@ def up_in_object(quat: np.ndarray) -> np.ndarray:
     return np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1)
 
 
+FACE_CHANGE_ANGLE = float(np.deg2rad(20.0))
+"""rad: two orientations whose ``tilt_angle`` exceeds this rest on different faces (the
+benchmarks' rule for a face change: a flip, topple, roll or raise)."""
+
+
 def tilt_angle(quaternion_a, quaternion_b) -> float:
     """Angle between the up-vectors (object frame) of two orientations, rad in [0, pi]: how
     far apart their resting faces are, ignoring yaw."""

@@ -39,7 +39,7 @@ def trained_policy(path: str | Path):
     import torch
 
     sys.path.append(str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from _scripts import load_agent
+    from _scripts import build_actor, load_agent
 
     path = Path(path)
     name = path.name.split(".")[0]
@@ -48,12 +48,7 @@ def trained_policy(path: str | Path):
     model = torch.load(path, map_location="cpu", weights_only=False)
     if args.torch_threads:  # as the agent's evaluation ran
         torch.set_num_threads(args.torch_threads)
-    # the extra Actor arguments, as each agent's train() passes them: the chain's steps, and the SAC
-    # chains' std floor
-    steps = {"diff_hysac": "diffusion_steps", "hybrid_diff_td3": "diffusion_steps"}
-    steps |= {"con_hysac": "consistency_steps", "hybrid_con_td3": "consistency_steps"}
-    chain = () if name not in steps else (getattr(args, steps[name]),) + ((args.min_std,) if name in SAC_AGENTS else ())
-    actor, qf = module.Actor(args.net, args.num_points, *chain), module.TwinCritic(args.net, args.num_points)
+    actor, qf = build_actor(module, args), module.TwinCritic(args.net, args.num_points)
     actor.load_state_dict(model["actor"]), qf.load_state_dict(model["qf"])
     actor.eval(), qf.eval()
 

@@ -67,7 +67,7 @@ def gl_available():
 # The single-file agents and the benchmarks are scripts, not a package: tests load them by path with
 # the benchmarks' own loader (appended, so that no benchmark file shadows an installed module).
 sys.path.append(str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from _scripts import load_agent, load_script  # noqa: E402, F401  (re-exported to the tests)
+from _scripts import build_actor, load_agent, load_script  # noqa: E402, F401  (re-exported to the tests)
 
 AGENT_TEST_POINTS = 64
 """Object points (and background points) of the agents' CPU test setting."""

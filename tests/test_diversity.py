@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import load_agent, load_script, small_args
+from conftest import build_actor, load_agent, load_script, small_args
 
 from nonprehensile_gym.geometry import yaw_quaternion
 
@@ -93,7 +93,7 @@ def test_end_to_end_on_untrained_actors(tmp_path, capsys):
         agent = load_agent(name)
         args = small_args(agent)
         torch.manual_seed(0)
-        actor = diversity.build_actor(name, agent, args)
+        actor = build_actor(agent, args)
         path = tmp_path / name / f"{name}.cleanrl_model"
         path.parent.mkdir()
         torch.save({"actor": actor.state_dict(), "args": vars(args)}, path)
@@ -126,7 +126,7 @@ def test_chain_noise_runs_on_untrained_chains(tmp_path, capsys):
         torch.manual_seed(0)
         path = tmp_path / name / f"{name}.cleanrl_model"
         path.parent.mkdir()
-        torch.save({"actor": diversity.build_actor(name, agent, args).state_dict(), "args": vars(args)}, path)
+        torch.save({"actor": build_actor(agent, args).state_dict(), "args": vars(args)}, path)
         models[name] = str(path)
     for name in ("diff_hysac", "con_hysac"):
         policy = diversity.load_policy(models[name])

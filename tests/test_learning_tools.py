@@ -4,11 +4,12 @@ training samples (benchmarks/agent_speed.py) stay out of the project's runs/."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import load_agent, load_script
+from conftest import load_agent, load_script, small_args
 
 plot_curves, learning = load_script("scripts/plot_curves.py"), load_script("benchmarks/learning.py")
 
@@ -103,6 +104,27 @@ def test_agent_summary_reads_the_first_step_at_the_bar_and_the_peak(tmp_path):
     assert lines[3].startswith("  seed 3 (running): first >= 0.80 at -, peak 0.10 at 5k;")
 
 
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory):
+    """tiny_model(name): the saved model of a 90-step tiny run of agent ``name``, trained once per
+    module (the tools below only need some trained model, not a good one)."""
+    models = {}
+
+    def get(name: str) -> Path:
+        if name not in models:
+            agent, folder = load_agent(name), tmp_path_factory.mktemp(name)
+            cwd = os.getcwd()
+            os.chdir(folder)  # train() writes runs/{run_name} into the working folder
+            try:
+                run_dir = agent.train(small_args(agent, total_timesteps=90, learning_starts=60, save_model=True))["run_dir"]
+            finally:
+                os.chdir(cwd)
+            models[name] = folder / run_dir / f"{name}.cleanrl_model"
+        return models[name]
+
+    return get
+
+
 def test_wilson_interval_known_values_and_bad_input():
     """benchmarks/final_eval.py's 95 % interval: the textbook Wilson values (Brown, Cai and DasGupta
     2001), inside [0, 1] and non-empty at 0 and n successes; bad counts name the argument."""
@@ -121,24 +143,19 @@ def test_wilson_interval_known_values_and_bad_input():
         final_eval.wilson_interval(11, 10)
 
 
-def test_final_eval_is_the_agents_own_eval_only_and_writes_nothing_into_runs(tmp_path, monkeypatch):
+def test_final_eval_is_the_agents_own_eval_only_and_writes_nothing_into_runs(tmp_path, monkeypatch, tiny_model):
     """A saved model evaluated by final_eval.py gives, episode for episode, what the agent's own
-    --load-model --eval-only gives, from a scratch folder (no new folder in runs/)."""
-    from conftest import small_args
-
+    --load-model --eval-only gives, from a scratch folder (no runs/ in the working folder)."""
     final_eval = load_script("benchmarks/final_eval.py")
-    agent = load_agent("hacman")
+    agent, model = load_agent("hacman"), tiny_model("hacman")
     monkeypatch.chdir(tmp_path)
-    run_dir = Path(agent.train(small_args(agent, total_timesteps=90, learning_starts=60, save_model=True))["run_dir"])
-    model = tmp_path / run_dir / "hacman.cleanrl_model"
-    before = sorted(p.name for p in (tmp_path / "runs").iterdir())
     got = final_eval.evaluate_model("hacman", model, episodes=3, threads=1)
-    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == before and Path.cwd() == tmp_path
+    assert not (tmp_path / "runs").exists() and Path.cwd() == tmp_path
     ((_, own),) = agent.train(small_args(agent, load_model=str(model), eval_only=True, eval_episodes=3))["eval"]
     assert list(got) == ["train"] and len(got["train"]["success"]) == 3
     assert got["train"] == {k: own["train"][k] for k in ("success", "distance", "objects")}
     assert got["train"]["objects"] == ["cube"] * 3
-    s = final_eval.summarise(**final_eval.measured(got["train"]))
+    s = final_eval.summarise(got["train"]["success"], got["train"]["distance"])
     assert s["episodes"] == 3 and s["lo"] <= s["success"] <= s["hi"]
 
 
@@ -166,16 +183,14 @@ def test_final_eval_category_rates_pool_seeds_per_category():
 
 
 @pytest.mark.parametrize("name", ["hacman", "hysac"])  # a critic's location and an actor's
-def test_a_recorded_trained_episode_is_the_agents_own_evaluation_episode(name, tmp_path, monkeypatch, gl_available):
+def test_a_recorded_trained_episode_is_the_agents_own_evaluation_episode(
+    name, tmp_path, monkeypatch, gl_available, tiny_model
+):
     """scripts/record_episode.py --policy MODEL: seed 100000 and the object give the agent's own first
     evaluation episode (its final distance to the bit), on the env arguments the model was trained with."""
-    from conftest import small_args
-
     record_episode = load_script("scripts/record_episode.py")
-    agent = load_agent(name)
+    agent, model = load_agent(name), tiny_model(name)
     monkeypatch.chdir(tmp_path)
-    run_dir = Path(agent.train(small_args(agent, total_timesteps=90, learning_starts=60, save_model=True))["run_dir"])
-    model = tmp_path / run_dir / f"{name}.cleanrl_model"
     ((_, own),) = agent.train(small_args(agent, load_model=str(model), eval_only=True, eval_episodes=1))["eval"]
     policy, env_id, kwargs = record_episode.trained_policy(model)
     assert env_id == "PoseAlignCubePlanar-v0" and kwargs["num_points"] == 64
@@ -186,12 +201,10 @@ def test_a_recorded_trained_episode_is_the_agents_own_evaluation_episode(name, t
         record_episode.record(env_id, "greedy", 0, 5.0, (24, 32))
 
 
-def test_face_angle_and_a_replay_that_is_the_agents_own_evaluation(tmp_path, monkeypatch):
+def test_face_angle_and_a_replay_that_is_the_agents_own_evaluation(tmp_path, monkeypatch, tiny_model):
     """benchmarks/face_changes.py: the angle between up directions in the object frame (0 for the
     goal's own pose, 90 deg for a quarter turn about x, 180 upside down, not changed by a turn about
     the vertical); its replay of evaluation episodes has the agent's own successes and distances."""
-    from conftest import small_args
-
     face = load_script("benchmarks/face_changes.py")
     goal = [0.1, 0.0, 0.02, 1.0, 0.0, 0.0, 0.0]
     c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)  # half angles of quarter turns
@@ -199,10 +212,8 @@ def test_face_angle_and_a_replay_that_is_the_agents_own_evaluation(tmp_path, mon
     assert face.face_angle([0, 0, 0, c, s, 0, 0], goal) == pytest.approx(90.0)
     assert face.face_angle([0, 0, 0, 0, 1, 0, 0], goal) == pytest.approx(180.0)
     assert face.face_angle([0.3, 0.2, 0.02, c, 0, 0, s], goal) == pytest.approx(0.0, abs=1e-6)  # about z
-    agent = load_agent("hacman")
+    agent, model = load_agent("hacman"), tiny_model("hacman")
     monkeypatch.chdir(tmp_path)
-    run_dir = Path(agent.train(small_args(agent, total_timesteps=90, learning_starts=60, save_model=True))["run_dir"])
-    model = tmp_path / run_dir / "hacman.cleanrl_model"
     ((_, own),) = agent.train(small_args(agent, load_model=str(model), eval_only=True, eval_episodes=3))["eval"]
     eps = face.replay(model, "train", 3)
     assert [e["success"] for e in eps] == [bool(x) for x in own["train"]["success"]]
