@@ -72,6 +72,14 @@ def build_actor(module: ModuleType, args):
     return module.Actor(args.net, args.num_points, *(getattr(args, f) for f in ACTOR_FIELDS if hasattr(args, f)))
 
 
+def saved_args(module: ModuleType, path: str | Path):
+    """The ``Args`` that a ``--save-model`` or ``--checkpoint-every`` file of an agent was written with,
+    by the agent's own rule, the one ``--load-model PATH --eval-only`` applies (``with_saved_args``:
+    the saved values, this version's defaults for fields the file lacks, unknown saved fields named
+    and ignored), so that every script reads a model as the agent's own evaluation does."""
+    return module.parse_args(["--load-model", str(path), "--eval-only"])
+
+
 @contextlib.contextmanager
 def in_scratch_folder() -> Iterator[Path]:
     """Work in a temporary folder, removed afterwards, and come back. The agents' ``train()``

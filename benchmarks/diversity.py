@@ -72,8 +72,7 @@ def load_policy(path: str | Path):
     name = path.name.split(".")[0]
     module = load_agent(name)
     model = torch.load(path, map_location="cpu", weights_only=False)
-    fields = {f for f in module.Args.__dataclass_fields__}
-    args = module.Args(**{k: v for k, v in model["args"].items() if k in fields})
+    args = _scripts.saved_args(module, path)
     actor = _scripts.build_actor(module, args)
     actor.load_state_dict(model["actor"])
     return name, module, args, actor.eval()

@@ -33,7 +33,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-from _scripts import build_actor, load_agent
+from _scripts import build_actor, load_agent, saved_args
 
 AGENTS = ("hacman", "hybrid_diff_td3", "hybrid_con_td3")
 BOUND = float(np.tanh(3.0)) - 1e-4  # tanh(3) = 0.99505, less float rounding of the clamped value
@@ -48,8 +48,7 @@ def load_td3(path: str | Path):
         raise ValueError(f"models: a file of a {' / '.join(AGENTS)} run, got {path}")
     module = load_agent(name)
     saved = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
-    fields = set(module.Args.__dataclass_fields__)
-    args = module.Args(**{k: v for k, v in saved["args"].items() if k in fields})
+    args = saved_args(module, path)
     _, _, _, actor, critic = build_td3(name, module, args)
     actor.load_state_dict(saved["actor"])
     critic.load_state_dict(saved["qf"])

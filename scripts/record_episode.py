@@ -39,12 +39,12 @@ def trained_policy(path: str | Path):
     import torch
 
     sys.path.append(str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from _scripts import build_actor, load_agent
+    from _scripts import build_actor, load_agent, saved_args
 
     path = Path(path)
     name = path.name.split(".")[0]
     module = load_agent(name, TD3_AGENTS + SAC_AGENTS)
-    args = module.parse_args(["--load-model", str(path), "--eval-only"])  # the saved arguments
+    args = saved_args(module, path)
     model = torch.load(path, map_location="cpu", weights_only=False)
     if args.torch_threads:  # as the agent's evaluation ran
         torch.set_num_threads(args.torch_threads)
