@@ -626,7 +626,8 @@ class ConsistencyMotion(nn.Module):
     def step_distribution(self, x, sigma: float, cond) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and std (..., 3) of the Gaussian around the consistency output; every std >= min_std."""
         f, raw_log_std = self.consistency_map(x, sigma, cond)
-        mean = f.clamp(-X0_CLIP, X0_CLIP)  # clipping the predicted clean action is fine (not the final one)
+        # as Diff-HySAC's x0_hat clip: this is the last mean, with no gradient past the clip (README)
+        mean = f.clamp(-X0_CLIP, X0_CLIP)
         lo = float(np.log(self.min_std))
         return mean, torch.exp(lo + (CON_LOG_STD_MAX - lo) * torch.sigmoid(raw_log_std))
 

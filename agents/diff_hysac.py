@@ -639,7 +639,8 @@ class DiffusionMotion(nn.Module):
         eps, raw_log_std = self.network(x, k, cond)
         i = k - 1
         x0 = (x - (1 - self.alpha_bars[i]).sqrt() * eps) / self.alpha_bars[i].sqrt()  # DDPM Eq. 15
-        x0 = x0.clamp(-X0_CLIP, X0_CLIP)  # clipping the predicted clean action is fine (not the final one)
+        # Diffusion-QL's clip of x0_hat; at k = 1 it is the last mean, with no gradient past the clip (README)
+        x0 = x0.clamp(-X0_CLIP, X0_CLIP)
         mean = self.coef_x0[i] * x0 + self.coef_xk[i] * x  # DDPM Eq. 7, the posterior mean
         if self.learn_std:
             lo = float(np.log(self.min_std))
