@@ -6,12 +6,20 @@ the figures are those of the files a user runs; TensorBoard runs go to ``runs/``
 scripted pusher and the random policy, and a summary (budget, wall time, env steps/s,
 updates/s, final success per seed) is written to ``runs/learning_<env_id>.json`` and printed.
 
+runs/ does not outlive the machine it was written on, and a run of the slower agents takes longer
+than one working session on a 2-core machine, so the seeds of one plot are finished on different
+days and machines. Every collection therefore also merges its records into the committed ledger
+``docs/results/learning_<env_id>.json`` (``merge_records``): the record of each (agent, seed), its
+evaluation series included, stays there after its TensorBoard files are gone, and the table and
+the plot are made from the ledger. It holds the runs collected since 2026-12-14; those of earlier
+sessions are in the README's tables and series only.
+
     # the CPU setting of the README on the cube (2 runs at once on 2 cores; run it again
     # after a kill: finished runs are skipped, killed ones resume from their checkpoint)
     python benchmarks/learning.py --agents hacman hysac --seeds 1 2 3 --env-id PoseAlignCubePlanar-v0
     # then all train objects, planar goals, with the same budget
     python benchmarks/learning.py --agents hacman hysac --seeds 1 2 3 --env-id PoseAlignPlanar-v0
-    # summarise and plot what is in runs/ (launches nothing)
+    # summarise and plot what is in runs/ and the ledger (launches nothing)
     python benchmarks/learning.py --collect --env-id PoseAlignCubePlanar-v0
     # only the random policy's level (100 episodes)
     python benchmarks/learning.py --random-baseline --env-id PoseAlignCubePlanar-v0
@@ -22,6 +30,8 @@ updates/s, final success per seed) is written to ``runs/learning_<env_id>.json``
 from __future__ import annotations
 
 import argparse
+import contextlib
+import datetime
 import json
 import subprocess
 import sys
@@ -167,6 +177,47 @@ def markdown_table(records: list[dict]) -> str:
     return "\n".join(rows)
 
 
+AGENT_ORDER = ("hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3")
+"""The order of the agents in the ledger, the table and the summary (others after them, by name)."""
+
+
+def ledger_path(env_id: str) -> Path:
+    """The committed record of the finished and running seeds of ``env_id`` (see the module doc)."""
+    return ROOT / "docs" / "results" / f"learning_{env_id}.json"
+
+
+def merge_records(kept: list[dict], found: list[dict]) -> list[dict]:
+    """The ledger's records after a collection, sorted by agent (``AGENT_ORDER``) and seed.
+
+    kept: the ledger's records; found: those just read from runs/. A found record replaces the
+    kept one of its (agent, seed), except that a seed restarted from scratch and still running
+    does not erase a finished result (a finished found record always replaces: it is the newer
+    run). Kept records whose runs are no longer on this machine stay as they are.
+    """
+    merged = {(r["agent"], r["seed"]): r for r in kept}
+    for r in found:
+        old = merged.get((r["agent"], r["seed"]))
+        if old is None or r["finished"] or not old["finished"]:
+            merged[(r["agent"], r["seed"])] = r
+    rank = {a: i for i, a in enumerate(AGENT_ORDER)}
+    return sorted(merged.values(), key=lambda r: (rank.get(r["agent"], len(rank)), r["agent"], r["seed"]))
+
+
+def machine() -> str:
+    """The machine a record was collected on: CPU model and logical cores (the README's figures
+    name it), e.g. 'Intel(R) Xeon(R) ... x 2'."""
+    import os
+    import platform
+
+    model = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    return f"{model} x {os.cpu_count()}"
+
+
 def run_folder(env_id: str, agent: str, seed: int) -> Path | None:
     """The newest ``runs/{env_id}__{agent}__{seed}__{time}`` folder, or None."""
     runs = sorted((ROOT / "runs").glob(f"{env_id}__{agent}__{seed}__*"), key=lambda p: int(p.name.split("__")[-1]))
@@ -191,7 +242,9 @@ def main():
         "--checkpoint-every", type=int, default=5_000, help="env steps between resumable checkpoints"
     )
     parser.add_argument(
-        "--collect", action="store_true", help="launch nothing: summarise and plot the runs already in runs/"
+        "--collect",
+        action="store_true",
+        help="launch nothing: merge the runs in runs/ into the ledger, summarise and plot it",
     )
     parser.add_argument("--random-baseline", action="store_true", help="only measure the random policy")
     parser.add_argument(
@@ -203,6 +256,10 @@ def main():
 
     summary_path = ROOT / "runs" / f"learning_{a.env_id}.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    ledger = ledger_path(a.env_id)
+    book = json.loads(ledger.read_text()) if ledger.is_file() else {"env_id": a.env_id, "runs": []}
+    if "random_policy" in book:
+        summary.setdefault("random_policy", book["random_policy"])
     if a.random_baseline or "random_policy" not in summary:
         rand = random_policy_success(a.env_id, a.num_points, a.episodes)
         summary["random_policy"] = {"success": rand[0], "final_distance": rand[1], "episodes": a.episodes}
@@ -248,17 +305,23 @@ def main():
             for job in [j for j in running if j[1].poll() is not None]:
                 running.remove(job)
                 print(f"exit {job[1].returncode}: {' '.join(job[0][1:])}", flush=True)
-    summary["runs"] = []
+    found = []
     for agent, seed in jobs:
         run = run_folder(a.env_id, agent, seed)
         if run is None:
             continue
         record = {"agent": agent, "seed": seed, "finished": (run / f"{agent}.cleanrl_model").is_file()}
         record.update(read_run(run))
-        summary["runs"].append(record)
+        record.update(machine=machine(), collected=datetime.date.today().isoformat())
+        found.append(record)
         print(json.dumps(record), flush=True)
+    summary["runs"] = book["runs"] = merge_records(book["runs"], found)
+    book["random_policy"] = rand
+    ledger.parent.mkdir(parents=True, exist_ok=True)
+    ledger.write_text(json.dumps(book, indent=1) + "\n")
     summary_path.parent.mkdir(exist_ok=True)
     summary_path.write_text(json.dumps(summary, indent=1))
+    print(f"{len(found)} runs read from runs/, {len(summary['runs'])} in {ledger.relative_to(ROOT)}")
     print(markdown_table(summary["runs"]))
     print(agent_summary(summary["runs"], a.bar))
     out = ROOT / "docs" / f"learning_{a.env_id}.png"
@@ -266,7 +329,7 @@ def main():
         [
             sys.executable,
             str(ROOT / "scripts" / "plot_curves.py"),
-            str(ROOT / "runs"),
+            str(ledger),
             "--env-id",
             a.env_id,
             "--random",

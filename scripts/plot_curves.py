@@ -1,6 +1,8 @@
-"""Success vs env steps of the reference agents, read from their TensorBoard runs.
+"""Success vs env steps of the reference agents, read from their TensorBoard runs or a ledger.
 
-Every run folder ``runs/{env_id}__{exp_name}__{seed}__{time}`` is one seed of one agent; the
+The input is a folder of TensorBoard runs or a ledger file (``docs/results/learning_<env_id>.json``,
+written by ``benchmarks/learning.py --collect``; its records' evaluation series). Every run folder
+``runs/{env_id}__{exp_name}__{seed}__{time}`` is one seed of one agent; the
 curves are the mean over seeds with a band of one standard deviation (min-max with fewer
 than 3 seeds), on a common grid of env steps; a run counts only up to its own last step, so
 a seed still running is averaged in as far as it has got. Reference levels: the scripted
@@ -10,6 +12,7 @@ uniformly random policy (measured by
 
     python scripts/plot_curves.py runs --env-id PoseAlignCubePlanar-v0 --out docs/learning_cube_planar.png
     python scripts/plot_curves.py runs --tag charts/success_rate     # training episodes instead of evaluation
+    python scripts/plot_curves.py docs/results/learning_PoseAlignPlanar-v0.json --env-id PoseAlignPlanar-v0
 """
 
 from __future__ import annotations
@@ -60,6 +63,24 @@ def collect(root: Path, env_id: str, tag: str) -> dict[str, list[tuple[np.ndarra
     return dict(curves)
 
 
+def collect_ledger(path: Path, env_id: str, tag: str) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    """{agent: [(steps, values) per seed]} from a ledger's records, as ``collect`` gives from
+    folders. A ledger keeps one series per run, the deterministic evaluation's success on train."""
+    import json
+
+    if tag != "eval/train_success_rate":
+        raise ValueError(f"tag: a ledger holds only 'eval/train_success_rate', not {tag!r}; read runs/")
+    book = json.loads(Path(path).read_text())
+    if book.get("env_id") != env_id:
+        raise ValueError(f"env_id: {path} is the ledger of {book.get('env_id')!r}, not {env_id!r}")
+    curves = defaultdict(list)
+    for r in book["runs"]:
+        if r.get("eval_success"):
+            steps, values = np.array(r["eval_success"], float).T
+            curves[r["agent"]].append((steps, values))
+    return dict(sorted(curves.items()))
+
+
 def mean_band(runs: list[tuple[np.ndarray, np.ndarray]], points: int = 100):
     """Mean and band over seeds on a common grid up to the longest run; at each grid step only
     the runs that have reached it count (a seed still running is averaged in as far as it
@@ -80,7 +101,7 @@ def main():
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("root", type=Path, nargs="?", default=Path("runs"))
+    parser.add_argument("root", type=Path, nargs="?", default=Path("runs"), help="runs/ or a ledger")
     parser.add_argument("--env-id", default="PoseAlignCubePlanar-v0")
     parser.add_argument("--tag", default="eval/train_success_rate", help="a scalar tag of the runs")
     parser.add_argument("--random", type=float, default=None, help="the random policy's success (a line)")
@@ -98,7 +119,7 @@ def main():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    curves = collect(a.root, a.env_id, a.tag)
+    curves = (collect_ledger if a.root.is_file() else collect)(a.root, a.env_id, a.tag)
     if not curves:
         raise SystemExit(f"no runs of {a.env_id} with the tag {a.tag!r} under {a.root}")
     fig, ax = plt.subplots(figsize=(7, 4.5))

@@ -4,6 +4,7 @@ training samples (benchmarks/agent_speed.py) stay out of the project's runs/."""
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -35,6 +36,37 @@ def test_only_the_newest_folder_of_a_seed_counts(tmp_path):
     np.testing.assert_allclose(values1, [0.5, 0.6, 0.7], rtol=1e-6)
     np.testing.assert_allclose(values2, [0.3], rtol=1e-6)
     np.testing.assert_array_equal(steps1, [5000, 10000, 15000])
+
+
+def test_the_ledger_keeps_finished_runs_whose_folders_are_gone_and_plots_like_the_folders(tmp_path):
+    """learning.py --collect merges what runs/ holds into the committed ledger: a seed not on this
+    machine stays, a found run replaces its seed's record unless it is a restart still running
+    over a finished one; plot_curves reads the ledger's series as it reads the folders."""
+    def rec(agent, seed, finished, series):
+        return {"agent": agent, "seed": seed, "finished": finished, "eval_success": series}
+
+    kept = [rec("hysac", 1, True, [[5000, 0.5], [10000, 0.9]]), rec("hacman", 2, False, [[5000, 0.1]])]
+    found = [rec("hacman", 2, True, [[5000, 0.2], [10000, 0.8]]), rec("hysac", 1, False, [[5000, 0.0]]),
+             rec("diff_hysac", 3, False, [[5000, 0.3]]), rec("my_agent", 1, True, [[5000, 0.4]])]  # fmt: skip
+    merged = learning.merge_records(kept, found)
+    order = [("hacman", 2), ("hysac", 1), ("diff_hysac", 3), ("my_agent", 1)]
+    assert [(r["agent"], r["seed"]) for r in merged] == order
+    assert merged[0] is found[0] and merged[1] is kept[0]  # finished replaces; a running restart does not
+    again = learning.merge_records(merged, [rec("hysac", 1, True, [[5000, 0.7]])])
+    assert again[1]["eval_success"] == [[5000, 0.7]]
+
+    ledger = tmp_path / "learning_Env-v0.json"
+    series = [[5000, 0.5], [10000, 0.6], [15000, 0.7]]
+    ledger.write_text(json.dumps({"env_id": "Env-v0", "runs": [rec("hysac", 1, True, series)]}))
+    write_run(tmp_path / "Env-v0__hysac__1__100", [0.5, 0.6, 0.7])
+    (steps, values), = plot_curves.collect_ledger(ledger, "Env-v0", "eval/train_success_rate")["hysac"]
+    ((tb_steps, tb_values),) = plot_curves.collect(tmp_path, "Env-v0", "eval/train_success_rate")["hysac"]
+    np.testing.assert_array_equal(steps, tb_steps)
+    np.testing.assert_allclose(values, tb_values, rtol=1e-6)  # TensorBoard stores float32
+    with pytest.raises(ValueError, match="env_id: .* is the ledger of 'Env-v0', not 'Other-v0'"):
+        plot_curves.collect_ledger(ledger, "Other-v0", "eval/train_success_rate")
+    with pytest.raises(ValueError, match="tag: a ledger holds only"):
+        plot_curves.collect_ledger(ledger, "Env-v0", "charts/SPS")
 
 
 def test_every_train_object_is_evaluated():
