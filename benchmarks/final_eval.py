@@ -12,6 +12,12 @@ own last evaluation, episode for episode; on a set of many objects the blocks ch
 number of episodes, and so do the episodes. Prints per run and per agent (seeds pooled) the success rate with its Wilson 95 %
 interval and the mean final distance, and writes ``runs/final_eval_<env_id>.json``.
 
+Each evaluated run's episodes are also merged into the committed ledger
+``docs/results/final_eval_<env_id>.json`` (one record per agent, seed and number of episodes; a
+new evaluation replaces the old one), and the pooled figures are over the ledger's records of the
+requested agents and seeds: a seed whose run folder is gone (runs/ does not outlive its machine)
+is pooled from its recorded episodes. The ledger holds the evaluations made since 2026-12-14.
+
     python benchmarks/final_eval.py --env-id PoseAlignCubePlanar-v0 --episodes 200
     python benchmarks/final_eval.py --env-id PoseAlignPlanar-v0 --agents hacman hysac --episodes 96
 """
@@ -82,6 +88,19 @@ def category_rates(runs: list[dict], splits: list[str]) -> dict:
     }
 
 
+def ledger_path(env_id: str) -> Path:
+    """The committed per-episode record of the final evaluations of ``env_id`` (module doc)."""
+    return ROOT / "docs" / "results" / f"final_eval_{env_id}.json"
+
+
+def merge_runs(kept: list[dict], new: list[dict]) -> list[dict]:
+    """The ledger's runs after an evaluation: a new run replaces the kept one of the same agent,
+    seed and number of episodes; sorted by agent (``AGENTS``), seed, then episodes."""
+    key = lambda r: (r["agent"], r["seed"], r["episodes"])  # noqa: E731
+    merged = {key(r): r for r in kept} | {key(r): r for r in new}
+    return sorted(merged.values(), key=lambda r: (AGENTS.index(r["agent"]), r["seed"], r["episodes"]))
+
+
 def cell(s: dict) -> str:
     return f"{s['success']:.3f} [{s['lo']:.2f}, {s['hi']:.2f}]"
 
@@ -107,15 +126,34 @@ def main():
                 skipped.append(f"{agent} {seed}")
                 continue
             per_split = evaluate_model(agent, model, a.episodes, a.threads)
-            runs.append({"agent": agent, "seed": seed, "run": folder.name, "splits": per_split})
+            record = {"agent": agent, "seed": seed, "episodes": a.episodes, "run": folder.name}
+            runs.append({**record, "splits": per_split})
             row = " | ".join(
                 cell(summarise(per_split[s]["success"], per_split[s]["distance"])) for s in SPLITS if s in per_split
             )
             print(f"{agent} seed {seed}: {row}", flush=True)
+    ledger = ledger_path(a.env_id)
+    book = json.loads(ledger.read_text()) if ledger.is_file() else {"env_id": a.env_id, "runs": []}
+    book["runs"] = merge_runs(book["runs"], runs)
+    if runs:
+        ledger.parent.mkdir(parents=True, exist_ok=True)
+        lines = ",\n".join(json.dumps(r) for r in book["runs"])  # a run per line: diffs name the runs
+        ledger.write_text(f'{{"env_id": {json.dumps(a.env_id)}, "runs": [\n{lines}\n]}}\n')
+    evaluated = {(r["agent"], r["seed"]) for r in runs}
+    recorded = [
+        r
+        for r in book["runs"]
+        if r["agent"] in a.agents and r["seed"] in a.seeds and r["episodes"] == a.episodes
+        and (r["agent"], r["seed"]) not in evaluated
+    ]
+    for r in recorded:
+        print(f"{r['agent']} seed {r['seed']}: from the ledger ({r['run']})")
+        skipped.remove(f"{r['agent']} {r['seed']}")
+    runs = merge_runs(recorded, runs)
     if skipped:
-        print(f"no final model (not finished), left out: {', '.join(skipped)}")
+        print(f"no final model (not finished) and none in the ledger, left out: {', '.join(skipped)}")
     if not runs:
-        raise SystemExit(f"no finished run of {a.env_id} for {a.agents} in {ROOT / 'runs'}")
+        raise SystemExit(f"no finished run of {a.env_id} for {a.agents} in {ROOT / 'runs'} or {ledger}")
 
     splits = [s for s in SPLITS if any(s in r["splits"] for r in runs)]
     print(f"\n{a.env_id}: deterministic success [Wilson 95 %], {a.episodes} episodes per split and seed\n")

@@ -204,6 +204,39 @@ def test_plot_curves_prints_the_right_end_over_the_seeds_there_and_writes_the_pn
     assert out.is_file() and out.stat().st_size > 1000
 
 
+def test_final_eval_records_its_episodes_and_pools_a_seed_whose_folder_is_gone(
+    tmp_path, monkeypatch, capsys, tiny_model
+):
+    """final_eval.py merges each evaluation into its ledger; run again after the run folder is gone,
+    it pools that seed from the recorded episodes, to the same figures, and says so."""
+    import shutil
+
+    final_eval = load_script("benchmarks/final_eval.py")
+    for module in (final_eval, learning):
+        monkeypatch.setattr(module, "ROOT", tmp_path)
+    folder = tmp_path / "runs" / "PoseAlignCubePlanar-v0__hacman__1__100"
+    folder.mkdir(parents=True)
+    shutil.copy(tiny_model("hacman"), folder / "hacman.cleanrl_model")
+    argv = ["final_eval.py", "--agents", "hacman", "--seeds", "1", "2", "--episodes", "2"]
+    monkeypatch.setattr("sys.argv", argv)
+    final_eval.main()
+    first = capsys.readouterr().out
+    ledger = json.loads(final_eval.ledger_path("PoseAlignCubePlanar-v0").read_text())
+    ((run,),) = [ledger["runs"]]
+    assert (run["agent"], run["seed"], run["episodes"]) == ("hacman", 1, 2)
+    assert len(run["splits"]["train"]["success"]) == 2
+    assert "left out: hacman 2" in first
+    shutil.rmtree(tmp_path / "runs")
+    final_eval.main()
+    again = capsys.readouterr().out
+    assert "hacman seed 1: from the ledger (PoseAlignCubePlanar-v0__hacman__1__100)" in again
+    table = [line for line in first.splitlines() if line.startswith("| hacman |")]
+    assert table and table == [line for line in again.splitlines() if line.startswith("| hacman |")]
+    other = {**run, "episodes": 3}
+    assert [r["episodes"] for r in final_eval.merge_runs([other], ledger["runs"])] == [2, 3]
+    assert final_eval.merge_runs([run], [{**run, "run": "new"}])[0]["run"] == "new"
+
+
 def test_final_eval_category_rates_pool_seeds_per_category():
     """An object's category is its name without the instance number; seeds pool per agent."""
     final_eval = load_script("benchmarks/final_eval.py")
