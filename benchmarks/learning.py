@@ -246,6 +246,9 @@ def main():
         action="store_true",
         help="launch nothing: merge the runs in runs/ into the ledger, summarise and plot it",
     )
+    parser.add_argument(
+        "--plot", type=Path, default=None, help="where the plot goes (default docs/learning_<env_id>.png)"
+    )
     parser.add_argument("--random-baseline", action="store_true", help="only measure the random policy")
     parser.add_argument(
         "--bar", type=float, default=0.80, help="the success level whose first evaluation step is reported"
@@ -324,7 +327,7 @@ def main():
     print(f"{len(found)} runs read from runs/, {len(summary['runs'])} in {ledger.relative_to(ROOT)}")
     print(markdown_table(summary["runs"]))
     print(agent_summary(summary["runs"], a.bar))
-    out = ROOT / "docs" / f"learning_{a.env_id}.png"
+    out = a.plot if a.plot is not None else ROOT / "docs" / f"learning_{a.env_id}.png"
     subprocess.run(
         [
             sys.executable,
