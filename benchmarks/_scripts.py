@@ -62,6 +62,9 @@ def load_agent(name: str, allowed: Sequence[str] | None = None) -> ModuleType:
     return load_script(ROOT / "agents" / f"{name}.py")
 
 
+HYBRID_AGENTS = ("hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3")
+"""The agents of the point-cloud tasks, in the order the benchmarks' tables list them."""
+
 ACTOR_FIELDS = ("diffusion_steps", "consistency_steps", "min_std")
 """The Args fields an agent file passes to its Actor after (net, N), in this order, where it has them."""
 

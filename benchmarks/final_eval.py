@@ -32,9 +32,9 @@ import math
 from pathlib import Path
 
 import numpy as np
+from _scripts import HYBRID_AGENTS as AGENTS
 from _scripts import ROOT, in_scratch_folder, load_agent, load_script
 
-AGENTS = ("hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3")
 SPLITS = ("train", "unseen_instance", "unseen_category")
 
 
@@ -123,7 +123,7 @@ def main():
             folder = learning.run_folder(a.env_id, agent, seed)
             model = folder / f"{agent}.cleanrl_model" if folder is not None else None
             if model is None or not model.is_file():
-                skipped.append(f"{agent} {seed}")
+                skipped.append((agent, seed))
                 continue
             per_split = evaluate_model(agent, model, a.episodes, a.threads)
             record = {"agent": agent, "seed": seed, "episodes": a.episodes, "run": folder.name}
@@ -148,10 +148,11 @@ def main():
     ]
     for r in recorded:
         print(f"{r['agent']} seed {r['seed']}: from the ledger ({r['run']})")
-        skipped.remove(f"{r['agent']} {r['seed']}")
     runs = merge_runs(recorded, runs)
-    if skipped:
-        print(f"no final model (not finished) and none in the ledger, left out: {', '.join(skipped)}")
+    pooled = {(r["agent"], r["seed"]) for r in runs}
+    left_out = [f"{agent} {seed}" for agent, seed in skipped if (agent, seed) not in pooled]
+    if left_out:
+        print(f"no final model (not finished) and none in the ledger, left out: {', '.join(left_out)}")
     if not runs:
         raise SystemExit(f"no finished run of {a.env_id} for {a.agents} in {ROOT / 'runs'} or {ledger}")
 

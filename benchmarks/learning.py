@@ -39,6 +39,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _scripts import HYBRID_AGENTS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -177,17 +178,13 @@ def markdown_table(records: list[dict]) -> str:
     return "\n".join(rows)
 
 
-AGENT_ORDER = ("hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3")
-"""The order of the agents in the ledger, the table and the summary (others after them, by name)."""
-
-
 def ledger_path(env_id: str) -> Path:
     """The committed record of the finished and running seeds of ``env_id`` (see the module doc)."""
     return ROOT / "docs" / "results" / f"learning_{env_id}.json"
 
 
 def merge_records(kept: list[dict], found: list[dict]) -> list[dict]:
-    """The ledger's records after a collection, sorted by agent (``AGENT_ORDER``) and seed.
+    """The ledger's records after a collection, sorted by agent (``HYBRID_AGENTS``'s order, others after them by name) and seed.
 
     kept: the ledger's records; found: those just read from runs/. A found record replaces the
     kept one of its (agent, seed), except that a seed restarted from scratch and still running
@@ -199,7 +196,7 @@ def merge_records(kept: list[dict], found: list[dict]) -> list[dict]:
         old = merged.get((r["agent"], r["seed"]))
         if old is None or r["finished"] or not old["finished"]:
             merged[(r["agent"], r["seed"])] = r
-    rank = {a: i for i, a in enumerate(AGENT_ORDER)}
+    rank = {a: i for i, a in enumerate(HYBRID_AGENTS)}
     return sorted(merged.values(), key=lambda r: (rank.get(r["agent"], len(rank)), r["agent"], r["seed"]))
 
 
@@ -308,14 +305,14 @@ def main():
             for job in [j for j in running if j[1].poll() is not None]:
                 running.remove(job)
                 print(f"exit {job[1].returncode}: {' '.join(job[0][1:])}", flush=True)
-    found = []
+    found, here, today = [], machine(), datetime.date.today().isoformat()
     for agent, seed in jobs:
         run = run_folder(a.env_id, agent, seed)
         if run is None:
             continue
         record = {"agent": agent, "seed": seed, "finished": (run / f"{agent}.cleanrl_model").is_file()}
         record.update(read_run(run))
-        record.update(machine=machine(), collected=datetime.date.today().isoformat())
+        record.update(machine=here, collected=today)
         found.append(record)
         print(json.dumps(record), flush=True)
     summary["runs"] = book["runs"] = merge_records(book["runs"], found)
