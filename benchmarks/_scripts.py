@@ -10,12 +10,17 @@ Each file is executed once per process and kept in ``sys.modules`` under one nam
 ``bench_diversity``, ``script_plot_curves``): two copies of an agent would hold two different
 ``Args`` classes and two sets of module globals, and ``dataclasses`` looks a class's module up in
 ``sys.modules`` while it builds the class.
+
+It also holds the little the benchmarks share beyond loading: the agents' order, how a saved
+model's arguments are read, a scratch folder, and the committed ledgers' file format
+(``read_ledger``, ``write_ledger``).
 """
 
 from __future__ import annotations
 
 import contextlib
 import importlib.util
+import json
 import os
 import sys
 import tempfile
@@ -96,3 +101,25 @@ def in_scratch_folder() -> Iterator[Path]:
             yield Path(scratch)
         finally:
             os.chdir(cwd)
+
+
+def read_ledger(path: Path, env_id: str) -> dict:
+    """A committed ledger of one task (``docs/results/<kind>_<env_id>.json``): ``{"env_id": str,
+    "runs": [record, ...], ...}``; an empty one where the file does not exist yet.
+
+    Raises ValueError when the file is another task's (its ``env_id`` is not ``env_id``)."""
+    if not path.is_file():
+        return {"env_id": env_id, "runs": []}
+    book = json.loads(path.read_text())
+    if book.get("env_id") != env_id:
+        raise ValueError(f"env_id: {path} is the ledger of {book.get('env_id')!r}, not {env_id!r}")
+    return book
+
+
+def write_ledger(path: Path, book: dict) -> None:
+    """Write a ledger as ``read_ledger`` reads it: the fields other than ``runs`` on the first line,
+    then one run per line, so that the diff of a committed ledger names the runs it changed."""
+    head = json.dumps({k: v for k, v in book.items() if k != "runs"})
+    runs = ",\n".join(json.dumps(r) for r in book["runs"])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(f'{head[:-1]}{", " if len(head) > 2 else ""}"runs": [\n{runs}\n]}}\n')

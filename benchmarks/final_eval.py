@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 from _scripts import HYBRID_AGENTS as AGENTS
-from _scripts import ROOT, in_scratch_folder, load_agent, load_script
+from _scripts import ROOT, in_scratch_folder, load_agent, load_script, read_ledger, write_ledger
 
 SPLITS = ("train", "unseen_instance", "unseen_category")
 
@@ -133,12 +133,10 @@ def main():
             )
             print(f"{agent} seed {seed}: {row}", flush=True)
     ledger = ledger_path(a.env_id)
-    book = json.loads(ledger.read_text()) if ledger.is_file() else {"env_id": a.env_id, "runs": []}
+    book = read_ledger(ledger, a.env_id)
     book["runs"] = merge_runs(book["runs"], runs)
     if runs:
-        ledger.parent.mkdir(parents=True, exist_ok=True)
-        lines = ",\n".join(json.dumps(r) for r in book["runs"])  # a run per line: diffs name the runs
-        ledger.write_text(f'{{"env_id": {json.dumps(a.env_id)}, "runs": [\n{lines}\n]}}\n')
+        write_ledger(ledger, book)
     evaluated = {(r["agent"], r["seed"]) for r in runs}
     recorded = [
         r

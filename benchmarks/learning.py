@@ -4,14 +4,14 @@ Each run is the agent script itself (``python agents/<agent>.py --preset cpu --s
 the figures are those of the files a user runs; TensorBoard runs go to ``runs/``. Afterwards
 ``scripts/plot_curves.py`` draws success vs env steps (mean and band over seeds) beside the
 scripted pusher and the random policy, and a summary (budget, wall time, env steps/s,
-updates/s, final success per seed) is written to ``runs/learning_<env_id>.json`` and printed.
+updates/s, final success per seed) is printed.
 
 runs/ does not outlive the machine it was written on, and a run of the slower agents takes longer
 than one working session on a 2-core machine, so the seeds of one plot are finished on different
 days and machines. Every collection therefore also merges its records into the committed ledger
 ``docs/results/learning_<env_id>.json`` (``merge_records``): the record of each (agent, seed), its
 evaluation series included, stays there after its TensorBoard files are gone, and the table and
-the plot are made from the ledger. It holds the runs collected since 2026-12-14; those of earlier
+the plot are made from the ledger, which also keeps the random policy's level. It holds the runs collected since 2026-12-14; those of earlier
 sessions are in the README's tables and series only.
 
     # the CPU setting of the README on the cube (2 runs at once on 2 cores; run it again
@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _scripts import HYBRID_AGENTS
+from _scripts import HYBRID_AGENTS, read_ledger, write_ledger
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -254,16 +254,12 @@ def main():
     parser.add_argument("--num-points", type=int, default=200, help="points of the random policy's env")
     a = parser.parse_args(argv)
 
-    summary_path = ROOT / "runs" / f"learning_{a.env_id}.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
     ledger = ledger_path(a.env_id)
-    book = json.loads(ledger.read_text()) if ledger.is_file() else {"env_id": a.env_id, "runs": []}
-    if "random_policy" in book:
-        summary.setdefault("random_policy", book["random_policy"])
-    if a.random_baseline or "random_policy" not in summary:
+    book = read_ledger(ledger, a.env_id)
+    if a.random_baseline or "random_policy" not in book:
         rand = random_policy_success(a.env_id, a.num_points, a.episodes)
-        summary["random_policy"] = {"success": rand[0], "final_distance": rand[1], "episodes": a.episodes}
-    rand = summary["random_policy"]
+        book["random_policy"] = {"success": rand[0], "final_distance": rand[1], "episodes": a.episodes}
+    rand = book["random_policy"]
     print(
         f"random policy on {a.env_id}: success {rand['success']:.2f}, "
         f"final distance {rand['final_distance']:.3f} m ({rand['episodes']} episodes)"
@@ -315,15 +311,11 @@ def main():
         record.update(machine=here, collected=today)
         found.append(record)
         print(json.dumps(record), flush=True)
-    summary["runs"] = book["runs"] = merge_records(book["runs"], found)
-    book["random_policy"] = rand
-    ledger.parent.mkdir(parents=True, exist_ok=True)
-    ledger.write_text(json.dumps(book, indent=1) + "\n")
-    summary_path.parent.mkdir(exist_ok=True)
-    summary_path.write_text(json.dumps(summary, indent=1))
-    print(f"{len(found)} runs read from runs/, {len(summary['runs'])} in {ledger.relative_to(ROOT)}")
-    print(markdown_table(summary["runs"]))
-    print(agent_summary(summary["runs"], a.bar))
+    book["runs"] = merge_records(book["runs"], found)
+    write_ledger(ledger, book)
+    print(f"{len(found)} runs read from runs/, {len(book['runs'])} in {ledger.relative_to(ROOT)}")
+    print(markdown_table(book["runs"]))
+    print(agent_summary(book["runs"], a.bar))
     out = a.plot if a.plot is not None else ROOT / "docs" / f"learning_{a.env_id}.png"
     subprocess.run(
         [

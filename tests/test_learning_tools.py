@@ -69,6 +69,26 @@ def test_the_ledger_keeps_finished_runs_whose_folders_are_gone_and_plots_like_th
         plot_curves.collect_ledger(ledger, "Env-v0", "charts/SPS")
 
 
+
+def test_a_ledger_is_written_a_run_per_line_and_read_back_for_its_task_only(tmp_path):
+    """benchmarks/_scripts.py's ledger format, shared by learning.py and final_eval.py: what is
+    written reads back equal, each run is one line (a diff names the runs), an absent file is an
+    empty ledger, and another task's file is a ValueError naming env_id."""
+    read_ledger, write_ledger = learning.read_ledger, learning.write_ledger
+    path = tmp_path / "results" / "learning_Env-v0.json"
+    assert read_ledger(path, "Env-v0") == {"env_id": "Env-v0", "runs": []}
+    write_ledger(path, {"env_id": "Env-v0", "runs": []})
+    assert read_ledger(path, "Env-v0") == {"env_id": "Env-v0", "runs": []}
+    runs = [{"agent": "hysac", "seed": s, "eval_success": [[5000, 0.1 * s]]} for s in (1, 2, 3)]
+    book = {"env_id": "Env-v0", "random_policy": {"success": 0.06, "episodes": 100}, "runs": runs}
+    write_ledger(path, book)
+    assert read_ledger(path, "Env-v0") == book
+    lines = path.read_text().splitlines()
+    assert len(lines) == 1 + len(runs) + 1 and all(json.loads(x.rstrip(","))["seed"] == s
+                                                    for x, s in zip(lines[1:-1], (1, 2, 3)))  # fmt: skip
+    with pytest.raises(ValueError, match="env_id: .* is the ledger of 'Env-v0', not 'Other-v0'"):
+        read_ledger(path, "Other-v0")
+
 def test_every_train_object_is_evaluated():
     assert learning.eval_episodes("PoseAlignCubePlanar-v0") == 20  # one object: the preset's 20
     assert learning.eval_episodes("PoseAlignPlanar-v0") == 32  # the 32 train objects of procedural44
