@@ -11,8 +11,8 @@ than one working session on a 2-core machine, so the seeds of one plot are finis
 days and machines. Every collection therefore also merges its records into the committed ledger
 ``docs/results/learning_<env_id>.json`` (``merge_records``): the record of each (agent, seed), its
 evaluation series included, stays there after its TensorBoard files are gone, and the table and
-the plot are made from the ledger, which also keeps the random policy's level. It holds the runs collected since 2026-12-14; those of earlier
-sessions are in the README's tables and series only.
+the plot are made from the ledger, which also keeps the random policy's level. It holds the runs
+collected since 2026-12-14; those of earlier sessions are in the README's tables and series only.
 
     # the CPU setting of the README on the cube (2 runs at once on 2 cores; run it again
     # after a kill: finished runs are skipped, killed ones resume from their checkpoint)
