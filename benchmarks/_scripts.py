@@ -119,7 +119,7 @@ def read_ledger(path: Path, env_id: str) -> dict:
 def write_ledger(path: Path, book: dict) -> None:
     """Write a ledger as ``read_ledger`` reads it: the fields other than ``runs`` on the first line,
     then one run per line, so that the diff of a committed ledger names the runs it changed."""
-    head = json.dumps({k: v for k, v in book.items() if k != "runs"})
+    fields = "".join(f"{json.dumps(k)}: {json.dumps(v)}, " for k, v in book.items() if k != "runs")
     runs = ",\n".join(json.dumps(r) for r in book["runs"])
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(f'{head[:-1]}{", " if len(head) > 2 else ""}"runs": [\n{runs}\n]}}\n')
+    path.write_text(f'{{{fields}"runs": [\n{runs}\n]}}\n')

@@ -184,7 +184,8 @@ def ledger_path(env_id: str) -> Path:
 
 
 def merge_records(kept: list[dict], found: list[dict]) -> list[dict]:
-    """The ledger's records after a collection, sorted by agent (``HYBRID_AGENTS``'s order, others after them by name) and seed.
+    """The ledger's records after a collection, sorted by agent (``HYBRID_AGENTS``'s order, others
+    after them by name) and seed.
 
     kept: the ledger's records; found: those just read from runs/. A found record replaces the
     kept one of its (agent, seed), except that a seed restarted from scratch and still running

@@ -18,6 +18,7 @@ uniformly random policy (measured by
 from __future__ import annotations
 
 import argparse
+import sys
 from collections import defaultdict
 from pathlib import Path
 
@@ -66,13 +67,16 @@ def collect(root: Path, env_id: str, tag: str) -> dict[str, list[tuple[np.ndarra
 def collect_ledger(path: Path, env_id: str, tag: str) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
     """{agent: [(steps, values) per seed]} from a ledger's records, as ``collect`` gives from
     folders. A ledger keeps one series per run, the deterministic evaluation's success on train."""
-    import json
+    benchmarks = str(Path(__file__).resolve().parents[1] / "benchmarks")
+    if benchmarks not in sys.path:
+        sys.path.append(benchmarks)
+    from _scripts import read_ledger  # the ledgers' one reader (benchmarks/_scripts.py)
 
     if tag != "eval/train_success_rate":
         raise ValueError(f"tag: a ledger holds only 'eval/train_success_rate', not {tag!r}; read runs/")
-    book = json.loads(Path(path).read_text())
-    if book.get("env_id") != env_id:
-        raise ValueError(f"env_id: {path} is the ledger of {book.get('env_id')!r}, not {env_id!r}")
+    if not Path(path).is_file():  # read_ledger's empty ledger would be a plot of nothing
+        raise FileNotFoundError(f"path: no ledger at {path}")
+    book = read_ledger(Path(path), env_id)
     curves = defaultdict(list)
     for r in book["runs"]:
         if r.get("eval_success"):

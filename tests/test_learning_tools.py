@@ -69,7 +69,6 @@ def test_the_ledger_keeps_finished_runs_whose_folders_are_gone_and_plots_like_th
         plot_curves.collect_ledger(ledger, "Env-v0", "charts/SPS")
 
 
-
 def test_a_ledger_is_written_a_run_per_line_and_read_back_for_its_task_only(tmp_path):
     """benchmarks/_scripts.py's ledger format, shared by learning.py and final_eval.py: what is
     written reads back equal, each run is one line (a diff names the runs), an absent file is an
@@ -88,6 +87,7 @@ def test_a_ledger_is_written_a_run_per_line_and_read_back_for_its_task_only(tmp_
                                                     for x, s in zip(lines[1:-1], (1, 2, 3)))  # fmt: skip
     with pytest.raises(ValueError, match="env_id: .* is the ledger of 'Env-v0', not 'Other-v0'"):
         read_ledger(path, "Other-v0")
+
 
 def test_every_train_object_is_evaluated():
     assert learning.eval_episodes("PoseAlignCubePlanar-v0") == 20  # one object: the preset's 20
