@@ -125,13 +125,22 @@ class Args:
     torch_threads: int = 0
     """torch CPU threads (0: torch's default; 1 is faster on a busy 2-core machine)"""
     bf16: bool = False
-    """bf16 autocast of the networks' hidden layers (~2.5x faster on CPUs with AMX/AVX512-bf16; output layers stay float32)"""
+    """bf16 autocast of the hidden layers (outputs stay float32); the CPU preset: where native_bf16()"""
+
+
+def native_bf16() -> bool:
+    """Whether this CPU computes bf16 matmuls natively, as oneDNN judges it (x86: AVX512 or AMX;
+    arm: BF16): only there is bf16 autocast faster than float32 (~2x on the Xeon of the README's
+    runs). Elsewhere PyTorch emulates it: measured on an AVX2-only AMD EPYC (Zen 3), tiny net at
+    200 + 200 points, HACMan 0.43 updates/s in bf16 against 4.24 in float32, HySAC 0.20 against 2.11."""
+    return torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
 
 
 PRESETS = {
     "paper": {},
     # CPU-sized (2 cores: env and learner); measured per 20k env steps: HACMan ~25 min, HySAC ~55 min (README)
-    # (torch_threads 1: with the env on the other core, 2 threads measured 5-10x slower; bf16: ~2x faster)
+    # (torch_threads 1: with the env on the other core, 2 threads measured 5-10x slower;
+    # bf16: ~2x faster where the CPU has it, ~10x slower where emulated: native_bf16)
     "cpu": {
         "net": "tiny",
         "num_points": 200,
@@ -143,7 +152,7 @@ PRESETS = {
         "eval_episodes": 20,
         "env_id": "PoseAlignCubePlanar-v0",
         "torch_threads": 1,
-        "bf16": True,
+        "bf16": native_bf16(),
     },
 }
 
@@ -845,6 +854,8 @@ def train(args: Args) -> dict:
         torch.set_num_threads(args.torch_threads)
     device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
     amp = lambda: torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.bf16)
+    if args.bf16 and device.type == "cpu" and not native_bf16():  # e.g. a bf16 run resumed elsewhere
+        print("warning: bf16 autocast on a CPU without native bf16 is emulated, ~10x slower: pass --no-bf16")
 
     N = args.num_points
     actor = Actor(args.net, N).to(device)

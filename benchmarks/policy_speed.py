@@ -104,7 +104,10 @@ def main():
     parser.add_argument("--act-repeats", type=int, default=50)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (the CPU setting uses 1)")
     parser.add_argument(
-        "--bf16", action=argparse.BooleanOptionalAction, default=True, help="as the CPU preset"
+        "--bf16",
+        action=argparse.BooleanOptionalAction,
+        default=load_agent("hysac").native_bf16(),
+        help="as the CPU preset: on where the CPU computes bf16 natively",
     )
     parser.add_argument("--variants", nargs="+", default=None, help="agent files to include (default: all)")
     parser.add_argument(

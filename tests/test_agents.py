@@ -330,6 +330,33 @@ def test_help_lists_the_issue_fields_and_cpu_preset_overrides(name):
 HYBRID_AGENTS = ["hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3"]
 
 
+def x86_cpu_flags() -> set[str] | None:
+    """The CPU's feature flags from /proc/cpuinfo (Linux on x86), or None where there are none."""
+    try:
+        lines = open("/proc/cpuinfo").read().splitlines()
+    except OSError:
+        return None
+    flags = next((line.split(":", 1)[1].split() for line in lines if line.startswith("flags")), None)
+    return set(flags) if flags else None
+
+
+@pytest.mark.parametrize("name", HYBRID_AGENTS)
+def test_the_cpu_preset_uses_bf16_only_where_the_cpu_computes_it(name):
+    """Emulated bf16 autocast is ~10x slower than float32 (native_bf16's docstring: an AVX2-only AMD
+    EPYC), so the CPU preset asks for it only where the CPU computes bf16: checked against the CPU's
+    own flags, not PyTorch's judgement. oneDNN's bf16 needs avx512_core (AVX512 F, BW, VL, DQ; AMX
+    CPUs have it) or AVX-NE-CONVERT. An explicit flag still wins."""
+    flags = x86_cpu_flags()
+    if flags is None:
+        pytest.skip("no x86 flags in /proc/cpuinfo to check against")
+    native = {"avx512f", "avx512bw", "avx512vl", "avx512dq"} <= flags or "avx_ne_convert" in flags
+    agent = load_agent(name)
+    assert agent.native_bf16() == native
+    assert agent.parse_args(["--preset", "cpu"]).bf16 == native
+    assert agent.parse_args(["--preset", "cpu", "--no-bf16"]).bf16 is False
+    assert agent.parse_args(["--preset", "cpu", "--bf16"]).bf16 is True
+
+
 @pytest.mark.parametrize("name", HYBRID_AGENTS)
 def test_saved_arguments_are_the_defaults_of_load_model_and_resume(name, tmp_path):
     """`--load-model PATH --eval-only` of a `--preset cpu` model must build the model's network on
