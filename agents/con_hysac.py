@@ -151,7 +151,10 @@ def native_bf16() -> bool:
     arm: BF16): only there is bf16 autocast faster than float32 (~2x on the Xeon of the README's
     runs). Elsewhere PyTorch emulates it: measured on an AVX2-only AMD EPYC (Zen 3), tiny net at
     200 + 200 points, HACMan 0.43 updates/s in bf16 against 4.24 in float32, HySAC 0.20 against 2.11."""
-    return torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    try:
+        return torch.backends.mkldnn.is_available() and bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # a build without the check: float32, the safe side
+        return False
 
 
 PRESETS = {
