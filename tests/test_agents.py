@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -333,7 +334,7 @@ HYBRID_AGENTS = ["hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3"
 def x86_cpu_flags() -> set[str] | None:
     """The CPU's feature flags from /proc/cpuinfo (Linux on x86), or None where there are none."""
     try:
-        lines = open("/proc/cpuinfo").read().splitlines()
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
     except OSError:
         return None
     flags = next((line.split(":", 1)[1].split() for line in lines if line.startswith("flags")), None)
