@@ -13,9 +13,10 @@ number of episodes, and so do the episodes. Prints per run and per agent (seeds 
 interval and the mean final distance, and writes ``runs/final_eval_<env_id>.json``.
 
 Each evaluated run's episodes are also merged into the committed ledger
-``docs/results/final_eval_<env_id>.json`` (one record per agent, seed and number of episodes; a
-new evaluation replaces the old one), and the pooled figures are over the ledger's records of the
-requested agents and seeds: a seed whose run folder is gone (runs/ does not outlive its machine)
+``docs/results/final_eval_<env_id>.json`` (one record per agent, seed, precision and number of
+episodes; a new evaluation replaces the old one), and the pooled figures are over the ledger's
+records of the requested agents and seeds, per agent and precision (a model evaluates in the
+precision it learned in, bf16 or fp32; the same seed in both is two runs, not two seeds): a seed whose run folder is gone (runs/ does not outlive its machine)
 is pooled from its recorded episodes. The ledger holds the evaluations made since 2026-12-14.
 
     python benchmarks/final_eval.py --env-id PoseAlignCubePlanar-v0 --episodes 200
@@ -33,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 from _scripts import HYBRID_AGENTS as AGENTS
-from _scripts import ROOT, in_scratch_folder, load_agent, load_script, read_ledger, write_ledger
+from _scripts import ROOT, in_scratch_folder, load_agent, load_script, read_ledger, saved_args, write_ledger
 
 SPLITS = ("train", "unseen_instance", "unseen_category")
 
@@ -71,15 +72,15 @@ def summarise(success: list[float], distance: list[float]) -> dict:
 
 
 def category_rates(runs: list[dict], splits: list[str]) -> dict:
-    """{agent: {split: {category: (success rate, episodes)}}}, seeds pooled; an object's category
-    is its name without the instance number (``mug_00`` -> ``mug``)."""
+    """{"agent (precision)": {split: {category: (success rate, episodes)}}}, seeds pooled; an
+    object's category is its name without the instance number (``mug_00`` -> ``mug``)."""
     rates: dict = {}
     for r in runs:
         for split in splits:
             res = r["splits"].get(split)
             if res is None:
                 continue
-            cats = rates.setdefault(r["agent"], {}).setdefault(split, {})
+            cats = rates.setdefault(f"{r['agent']} ({r['precision']})", {}).setdefault(split, {})
             for name, ok in zip(res["objects"], res["success"]):
                 cats.setdefault(name.rsplit("_", 1)[0], []).append(ok)
     return {
@@ -95,10 +96,18 @@ def ledger_path(env_id: str) -> Path:
 
 def merge_runs(kept: list[dict], new: list[dict]) -> list[dict]:
     """The ledger's runs after an evaluation: a new run replaces the kept one of the same agent,
-    seed and number of episodes; sorted by agent (``AGENTS``), seed, then episodes."""
-    key = lambda r: (r["agent"], r["seed"], r["episodes"])  # noqa: E731
+    seed, precision and number of episodes; sorted by agent (``AGENTS``), precision, seed, then
+    episodes."""
+    key = lambda r: (r["agent"], r["seed"], r["precision"], r["episodes"])  # noqa: E731
     merged = {key(r): r for r in kept} | {key(r): r for r in new}
-    return sorted(merged.values(), key=lambda r: (AGENTS.index(r["agent"]), r["seed"], r["episodes"]))
+    return sorted(
+        merged.values(), key=lambda r: (AGENTS.index(r["agent"]), r["precision"], r["seed"], r["episodes"])
+    )
+
+
+def model_precision(agent_name: str, model: Path) -> str:
+    """'bf16' or 'fp32': the precision a saved model learned in, which its evaluation also uses."""
+    return "bf16" if saved_args(load_agent(agent_name, AGENTS), model).bf16 else "fp32"
 
 
 def cell(s: dict) -> str:
@@ -126,26 +135,28 @@ def main():
                 skipped.append((agent, seed))
                 continue
             per_split = evaluate_model(agent, model, a.episodes, a.threads)
-            record = {"agent": agent, "seed": seed, "episodes": a.episodes, "run": folder.name}
+            precision = model_precision(agent, model)
+            record = {"agent": agent, "seed": seed, "precision": precision, "episodes": a.episodes, "run": folder.name}
+            record["machine"] = learning.machine()  # the CPU kind decides the precision (README)
             runs.append({**record, "splits": per_split})
             row = " | ".join(
                 cell(summarise(per_split[s]["success"], per_split[s]["distance"])) for s in SPLITS if s in per_split
             )
-            print(f"{agent} seed {seed}: {row}", flush=True)
+            print(f"{agent} seed {seed} ({precision}): {row}", flush=True)
     ledger = ledger_path(a.env_id)
     book = read_ledger(ledger, a.env_id)
     book["runs"] = merge_runs(book["runs"], runs)
     if runs:
         write_ledger(ledger, book)
-    evaluated = {(r["agent"], r["seed"]) for r in runs}
+    evaluated = {(r["agent"], r["seed"], r["precision"]) for r in runs}
     recorded = [
         r
         for r in book["runs"]
         if r["agent"] in a.agents and r["seed"] in a.seeds and r["episodes"] == a.episodes
-        and (r["agent"], r["seed"]) not in evaluated
+        and (r["agent"], r["seed"], r["precision"]) not in evaluated
     ]
     for r in recorded:
-        print(f"{r['agent']} seed {r['seed']}: from the ledger ({r['run']})")
+        print(f"{r['agent']} seed {r['seed']} ({r['precision']}): from the ledger ({r['run']})")
     runs = merge_runs(recorded, runs)
     pooled = {(r["agent"], r["seed"]) for r in runs}
     left_out = [f"{agent} {seed}" for agent, seed in skipped if (agent, seed) not in pooled]
@@ -156,11 +167,11 @@ def main():
 
     splits = [s for s in SPLITS if any(s in r["splits"] for r in runs)]
     print(f"\n{a.env_id}: deterministic success [Wilson 95 %], {a.episodes} episodes per split and seed\n")
-    print("| agent | seeds | " + " | ".join(splits) + " | final distance (train) |")
-    print("|---|---|" + "---|" * len(splits) + "---|")
+    print("| agent | precision | seeds | " + " | ".join(splits) + " | final distance (train) |")
+    print("|---|---|---|" + "---|" * len(splits) + "---|")
     summary = {"env_id": a.env_id, "episodes": a.episodes, "runs": runs, "agents": {}}
-    for agent in dict.fromkeys(r["agent"] for r in runs):
-        mine = [r for r in runs if r["agent"] == agent]
+    for agent, precision in dict.fromkeys((r["agent"], r["precision"]) for r in runs):
+        mine = [r for r in runs if (r["agent"], r["precision"]) == (agent, precision)]
         pooled = {
             s: summarise(
                 [x for r in mine for x in r["splits"][s]["success"]],
@@ -168,9 +179,9 @@ def main():
             )
             for s in splits
         }
-        summary["agents"][agent] = {"seeds": [r["seed"] for r in mine], **pooled}
+        summary["agents"][f"{agent} ({precision})"] = {"seeds": [r["seed"] for r in mine], **pooled}
         cells = " | ".join(cell(pooled[s]) for s in splits)
-        print(f"| {agent} | {len(mine)} | {cells} | {100 * pooled['train']['distance']:.1f} cm |")
+        print(f"| {agent} | {precision} | {len(mine)} | {cells} | {100 * pooled['train']['distance']:.1f} cm |")
     by_category = category_rates(runs, splits)
     if any(len(cats) > 1 for per_split in by_category.values() for cats in per_split.values()):
         print("\nper category (seeds pooled): success (episodes)")

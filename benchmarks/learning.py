@@ -9,7 +9,8 @@ updates/s, final success per seed) is printed.
 runs/ does not outlive the machine it was written on, and a run of the slower agents takes longer
 than one working session on a 2-core machine, so the seeds of one plot are finished on different
 days and machines. Every collection therefore also merges its records into the committed ledger
-``docs/results/learning_<env_id>.json`` (``merge_records``): the record of each (agent, seed), its
+``docs/results/learning_<env_id>.json`` (``merge_records``): the record of each (agent, seed,
+precision) (``run_key``; bf16 or fp32, as the CPU gives the preset: README), its
 evaluation series included, stays there after its TensorBoard files are gone, and the table and
 the plot are made from the ledger, which also keeps the random policy's level. It holds the runs
 collected since 2026-12-14; those of earlier sessions are in the README's tables and series only.
@@ -89,16 +90,20 @@ def read_run(run: Path) -> dict:
 
     A resumed run appends a new event file to the same folder; its wall time is the sum over
     files of (last event - first event), so the time between a kill and the resume is not
-    counted.
+    counted. ``precision`` is the learner's, from the hyperparameters text of each file.
     """
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     record: dict = {"run": run.name, "wall_time_s": 0.0}
+    precisions: list[str] = []  # of each event file: a resume may give --bf16 or --no-bf16
     last: dict = {}
     series: dict[int, float] = {}  # eval step -> success; a step logged again after a resume: the later file's
     for events in sorted(run.glob("events.out.tfevents.*")):
-        acc = EventAccumulator(str(events), size_guidance={"scalars": 0})
+        acc = EventAccumulator(str(events), size_guidance={"scalars": 0, "tensors": 0})
         acc.Reload()
+        if "hyperparameters/text_summary" in acc.Tags()["tensors"]:
+            text = acc.Tensors("hyperparameters/text_summary")[-1].tensor_proto.string_val[0].decode()
+            precisions.append(precision_of(text))
         times = [e.wall_time for tag in acc.Tags()["scalars"] for e in acc.Scalars(tag)]
         if times:
             record["wall_time_s"] += max(times) - min(times)
@@ -109,6 +114,9 @@ def read_run(run: Path) -> dict:
         if "eval/train_success_rate" in acc.Tags()["scalars"]:
             series.update((e.step, e.value) for e in acc.Scalars("eval/train_success_rate"))
     record["wall_time_s"] = round(record["wall_time_s"], 1)
+    if not precisions:
+        raise ValueError(f"run: {run} has no 'hyperparameters' text, which every agent writes first")
+    record["precision"] = "+".join(dict.fromkeys(precisions))  # "bf16+fp32": resumed in the other one
     for key, tag in (
         ("final_eval_success", "eval/train_success_rate"),
         ("final_eval_distance_m", "eval/train_final_distance"),
@@ -123,6 +131,22 @@ def read_run(run: Path) -> dict:
     return record
 
 
+def precision_of(hyperparameters: str) -> str:
+    """'bf16' or 'fp32': the learner's precision, from the ``|param|value|`` table that an agent
+    writes to TensorBoard at the start (and at every resume). A run's numerics depend on it: the
+    same seed in the other precision is another run (README, "bf16 only where the CPU has it")."""
+    rows = dict(line.strip("|").split("|", 1) for line in hyperparameters.splitlines() if line.count("|") == 3)
+    if rows.get("bf16") not in ("True", "False"):
+        raise ValueError(f"hyperparameters: no |bf16|True| or |bf16|False| row in {hyperparameters[:200]!r}")
+    return "bf16" if rows["bf16"] == "True" else "fp32"
+
+
+def run_key(record: dict) -> tuple[str, int, str]:
+    """A ledger record's identity: (agent, seed, precision). Every record since 2026-12-17 says its
+    precision; the ledgers' earlier records were given theirs then (all bf16: the Xeon's preset)."""
+    return record["agent"], record["seed"], record["precision"]
+
+
 def first_step_at(series: list[list[float]], bar: float) -> int | None:
     """The first evaluation step whose success is >= bar (series: [[step, success], ...] in step
     order), or None if none is."""
@@ -130,17 +154,18 @@ def first_step_at(series: list[list[float]], bar: float) -> int | None:
 
 
 def agent_summary(records: list[dict], bar: float) -> str:
-    """Per agent, over its seeds: the final success (mean +- std over finished seeds), the first
-    evaluation step at >= bar and the peak (with its step) of each seed, and every seed's
-    evaluation series. The README's prose on "when they get there" is read from this block."""
+    """Per agent and precision, over its seeds: the final success (mean +- std over finished
+    seeds), the first evaluation step at >= bar and the peak (with its step) of each seed, and
+    every seed's evaluation series. The README's prose on "when they get there" is read from this
+    block."""
     lines = []
-    for agent in dict.fromkeys(r["agent"] for r in records):
-        runs = [r for r in records if r["agent"] == agent and r.get("eval_success")]
+    for agent, precision in dict.fromkeys((r["agent"], r["precision"]) for r in records):
+        runs = [r for r in records if (r["agent"], r["precision"]) == (agent, precision) and r.get("eval_success")]
         if not runs:
             continue
         done = [r["final_eval_success"] for r in runs if r["finished"]]
         final = f"{np.mean(done):.2f} +- {np.std(done):.2f} over {len(done)} finished" if done else "no seed finished"
-        lines.append(f"{agent}: final {final}")
+        lines.append(f"{agent} ({precision}): final {final}")
         for r in runs:
             first = first_step_at(r["eval_success"], bar)
             peak_step, peak = max(r["eval_success"], key=lambda sv: (sv[1], -sv[0]))  # the earliest peak
@@ -156,7 +181,7 @@ def agent_summary(records: list[dict], bar: float) -> str:
 def markdown_table(records: list[dict]) -> str:
     """The README's table: one row per run (a run still going says how far it has got)."""
     unseen = any(r.get("final_unseen_instance_success") is not None for r in records)
-    head = "| agent | seed | env steps | final success (train) |"
+    head = "| agent | seed | precision | env steps | final success (train) |"
     head += " unseen instance | unseen category |" if unseen else ""
     head += " final distance | wall time | env steps/s | updates/s |"
     rows = [head, "|" + "---|" * (head.count("|") - 1)]
@@ -164,7 +189,7 @@ def markdown_table(records: list[dict]) -> str:
         if r["env_steps"] is None:
             continue
         steps = f"{r['env_steps'] / 1000:.0f}k" + ("" if r["finished"] else " (running)")
-        row = f"| {r['agent']} | {r['seed']} | {steps} | {r['final_eval_success']:.2f} |"
+        row = f"| {r['agent']} | {r['seed']} | {r['precision']} | {steps} | {r['final_eval_success']:.2f} |"
         if unseen:
             row += "".join(
                 f" {r[k]:.2f} |" if r.get(k) is not None else " - |"
@@ -188,17 +213,20 @@ def merge_records(kept: list[dict], found: list[dict]) -> list[dict]:
     after them by name) and seed.
 
     kept: the ledger's records; found: those just read from runs/. A found record replaces the
-    kept one of its (agent, seed), except that a seed restarted from scratch and still running
-    does not erase a finished result (a finished found record always replaces: it is the newer
-    run). Kept records whose runs are no longer on this machine stay as they are.
+    kept one of its (agent, seed, precision) (``run_key``), except that a seed restarted from
+    scratch and still running does not erase a finished result (a finished found record always
+    replaces: it is the newer run). A seed in the other precision is a record of its own, beside
+    the first. Kept records whose runs are no longer on this machine stay as they are.
     """
-    merged = {(r["agent"], r["seed"]): r for r in kept}
+    merged = {run_key(r): r for r in kept}
     for r in found:
-        old = merged.get((r["agent"], r["seed"]))
+        old = merged.get(run_key(r))
         if old is None or r["finished"] or not old["finished"]:
-            merged[(r["agent"], r["seed"])] = r
+            merged[run_key(r)] = r
     rank = {a: i for i, a in enumerate(HYBRID_AGENTS)}
-    return sorted(merged.values(), key=lambda r: (rank.get(r["agent"], len(rank)), r["agent"], r["seed"]))
+    return sorted(
+        merged.values(), key=lambda r: (rank.get(r["agent"], len(rank)), r["agent"], r["precision"], r["seed"])
+    )
 
 
 def machine() -> str:

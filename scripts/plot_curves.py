@@ -65,8 +65,10 @@ def collect(root: Path, env_id: str, tag: str) -> dict[str, list[tuple[np.ndarra
 
 
 def collect_ledger(path: Path, env_id: str, tag: str) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
-    """{agent: [(steps, values) per seed]} from a ledger's records, as ``collect`` gives from
-    folders. A ledger keeps one series per run, the deterministic evaluation's success on train."""
+    """{curve: [(steps, values) per seed]} from a ledger's records, as ``collect`` gives from
+    folders. A ledger keeps one series per run, the deterministic evaluation's success on train.
+    A curve is an agent, or where the ledger holds runs in both precisions, an agent in one
+    precision ("hacman (fp32)"): a seed run again in the other one is not one more seed."""
     benchmarks = str(Path(__file__).resolve().parents[1] / "benchmarks")
     if benchmarks not in sys.path:
         sys.path.append(benchmarks)
@@ -77,11 +79,12 @@ def collect_ledger(path: Path, env_id: str, tag: str) -> dict[str, list[tuple[np
     if not Path(path).is_file():  # read_ledger's empty ledger would be a plot of nothing
         raise FileNotFoundError(f"path: no ledger at {path}")
     book = read_ledger(Path(path), env_id)
+    both = len({r["precision"] for r in book["runs"]}) > 1
     curves = defaultdict(list)
     for r in book["runs"]:
         if r.get("eval_success"):
             steps, values = np.array(r["eval_success"], float).T
-            curves[r["agent"]].append((steps, values))
+            curves[f"{r['agent']} ({r['precision']})" if both else r["agent"]].append((steps, values))
     return dict(sorted(curves.items()))
 
 

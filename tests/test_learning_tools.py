@@ -15,11 +15,13 @@ from conftest import load_agent, load_script, small_args
 plot_curves, learning = load_script("scripts/plot_curves.py"), load_script("benchmarks/learning.py")
 
 
-def write_run(folder: Path, values: list[float], first_step: int = 5000):
-    """One event file of evaluations every 5k steps from first_step (a resumed run adds another)."""
+def write_run(folder: Path, values: list[float], first_step: int = 5000, bf16: bool = True):
+    """One event file of evaluations every 5k steps from first_step (a resumed run adds another),
+    after the hyperparameters table that an agent writes first."""
     from torch.utils.tensorboard import SummaryWriter
 
     with SummaryWriter(str(folder)) as writer:
+        writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n|seed|1|\n|bf16|{bf16}|\n|torch_threads|1|")
         for i, v in enumerate(values):
             writer.add_scalar("eval/train_success_rate", v, first_step + i * 5000)
 
@@ -42,8 +44,8 @@ def test_the_ledger_keeps_finished_runs_whose_folders_are_gone_and_plots_like_th
     """learning.py --collect merges what runs/ holds into the committed ledger: a seed not on this
     machine stays, a found run replaces its seed's record unless it is a restart still running
     over a finished one; plot_curves reads the ledger's series as it reads the folders."""
-    def rec(agent, seed, finished, series):
-        return {"agent": agent, "seed": seed, "finished": finished, "eval_success": series}
+    def rec(agent, seed, finished, series, precision="bf16"):
+        return {"agent": agent, "seed": seed, "precision": precision, "finished": finished, "eval_success": series}
 
     kept = [rec("hysac", 1, True, [[5000, 0.5], [10000, 0.9]]), rec("hacman", 2, False, [[5000, 0.1]])]
     found = [rec("hacman", 2, True, [[5000, 0.2], [10000, 0.8]]), rec("hysac", 1, False, [[5000, 0.0]]),
@@ -54,6 +56,10 @@ def test_the_ledger_keeps_finished_runs_whose_folders_are_gone_and_plots_like_th
     assert merged[0] is found[0] and merged[1] is kept[0]  # finished replaces; a running restart does not
     again = learning.merge_records(merged, [rec("hysac", 1, True, [[5000, 0.7]])])
     assert again[1]["eval_success"] == [[5000, 0.7]]
+    # the same seed in the other precision is a record of its own, after the first
+    fp32 = learning.merge_records(again, [rec("hysac", 1, True, [[5000, 0.4]], "fp32")])
+    assert [learning.run_key(r) for r in fp32[1:3]] == [("hysac", 1, "bf16"), ("hysac", 1, "fp32")]
+    assert fp32[1] is again[1] and len(fp32) == len(again) + 1
 
     ledger = tmp_path / "learning_Env-v0.json"
     series = [[5000, 0.5], [10000, 0.6], [15000, 0.7]]
@@ -67,6 +73,11 @@ def test_the_ledger_keeps_finished_runs_whose_folders_are_gone_and_plots_like_th
         plot_curves.collect_ledger(ledger, "Other-v0", "eval/train_success_rate")
     with pytest.raises(ValueError, match="tag: a ledger holds only"):
         plot_curves.collect_ledger(ledger, "Env-v0", "charts/SPS")
+    # with both precisions in a ledger, a curve is an agent in one of them: a rerun is not a seed more
+    both = {"env_id": "Env-v0", "runs": [rec("hysac", 1, True, series), rec("hysac", 1, True, series, "fp32")]}
+    ledger.write_text(json.dumps(both))
+    curves = plot_curves.collect_ledger(ledger, "Env-v0", "eval/train_success_rate")
+    assert {k: len(v) for k, v in curves.items()} == {"hysac (bf16)": 1, "hysac (fp32)": 1}
 
 
 def test_a_ledger_is_written_a_run_per_line_and_read_back_for_its_task_only(tmp_path):
@@ -96,17 +107,39 @@ def test_every_train_object_is_evaluated():
     assert learning.eval_episodes("PoseAlignPlanar-v0", ["--seed", "1", "--object-set=cube"]) == 20
 
 
+def test_a_runs_precision_is_read_from_its_hyperparameters_text(tmp_path):
+    """read_run's precision: bf16 or fp32 from the |bf16|...| row of each event file's table (a run
+    resumed in the other precision says both); a folder without the table is a ValueError."""
+    assert learning.precision_of("|param|value|\n|-|-|\n|bf16|False|\n|net|tiny|") == "fp32"
+    with pytest.raises(ValueError, match=r"hyperparameters: no \|bf16\|True\| or"):
+        learning.precision_of("|param|value|\n|-|-|\n|net|tiny|")
+    import time
+
+    folder = tmp_path / "Env-v0__hysac__1__100"
+    write_run(folder, [0.2], bf16=False)
+    assert learning.read_run(folder)["precision"] == "fp32"
+    time.sleep(1.1)  # a second event file (names carry the second), as a resumed run writes
+    write_run(folder, [0.3], first_step=10000, bf16=True)
+    assert learning.read_run(folder)["precision"] == "fp32+bf16"
+    from torch.utils.tensorboard import SummaryWriter
+
+    with SummaryWriter(str(tmp_path / "bare")) as writer:
+        writer.add_scalar("eval/train_success_rate", 0.5, 5000)
+    with pytest.raises(ValueError, match="run: .*bare has no 'hyperparameters' text"):
+        learning.read_run(tmp_path / "bare")
+
+
 def test_markdown_table_rows():
-    run = {"agent": "hysac", "seed": 1, "finished": True, "env_steps": 50000, "final_eval_success": 0.95,
+    run = {"agent": "hysac", "seed": 1, "precision": "bf16", "finished": True, "env_steps": 50000, "final_eval_success": 0.95,
            "final_eval_distance_m": 0.022, "wall_time_s": 8316.0, "env_steps_per_s": 6.04, "updates_per_s": 3.5}  # fmt: skip
     running = {**run, "seed": 2, "finished": False, "env_steps": 25000}
     table = learning.markdown_table([run, running, {**run, "seed": 3, "env_steps": None}]).splitlines()
-    assert len(table) == 4 and table[1].count("---") == 8
-    assert table[2] == "| hysac | 1 | 50k | 0.95 | 2.2 cm | 2.31 h | 6.0 | 3.5 |"
-    assert table[3].startswith("| hysac | 2 | 25k (running) | 0.95 |")
-    planar = {**run, "final_unseen_instance_success": 0.5, "final_unseen_category_success": None}
+    assert len(table) == 4 and table[1].count("---") == 9
+    assert table[2] == "| hysac | 1 | bf16 | 50k | 0.95 | 2.2 cm | 2.31 h | 6.0 | 3.5 |"
+    assert table[3].startswith("| hysac | 2 | bf16 | 25k (running) | 0.95 |")
+    planar = {**run, "precision": "fp32", "final_unseen_instance_success": 0.5, "final_unseen_category_success": None}
     assert learning.markdown_table([planar]).splitlines()[2] == (
-        "| hysac | 1 | 50k | 0.95 | 0.50 | - | 2.2 cm | 2.31 h | 6.0 | 3.5 |"
+        "| hysac | 1 | fp32 | 50k | 0.95 | 0.50 | - | 2.2 cm | 2.31 h | 6.0 | 3.5 |"
     )
 
 
@@ -143,6 +176,7 @@ def test_agent_summary_reads_the_first_step_at_the_bar_and_the_peak(tmp_path):
     time.sleep(1.1)  # a second event file (names carry the second), as a resumed run writes
     write_run(folder, [0.7, 0.95, 0.95], first_step=15000)
     record = {"agent": "hysac", "seed": 1, "finished": True, **learning.read_run(folder)}
+    assert record["precision"] == "bf16"
     np.testing.assert_allclose(np.array(record["eval_success"]), [[5000, 0.2], [10000, 0.85], [15000, 0.7],
                                                                   [20000, 0.95], [25000, 0.95]], rtol=1e-5)  # fmt: skip
     assert learning.first_step_at(record["eval_success"], 0.8) == 10000
@@ -150,7 +184,7 @@ def test_agent_summary_reads_the_first_step_at_the_bar_and_the_peak(tmp_path):
     other = {**record, "seed": 2, "final_eval_success": 0.75, "eval_success": [[5000, 0.75]]}
     running = {**record, "seed": 3, "finished": False, "eval_success": [[5000, 0.1]]}
     lines = learning.agent_summary([record, other, running], 0.8).splitlines()
-    assert lines[0] == "hysac: final 0.85 +- 0.10 over 2 finished"
+    assert lines[0] == "hysac (bf16): final 0.85 +- 0.10 over 2 finished"
     assert lines[1] == "  seed 1: first >= 0.80 at 10k, peak 0.95 at 20k; 0.20 / 0.85 / 0.70 / 0.95 / 0.95"
     assert lines[2].startswith("  seed 2: first >= 0.80 at -, peak 0.75 at 5k;")
     assert lines[3].startswith("  seed 3 (running): first >= 0.80 at -, peak 0.10 at 5k;")
@@ -243,13 +277,13 @@ def test_final_eval_records_its_episodes_and_pools_a_seed_whose_folder_is_gone(
     first = capsys.readouterr().out
     ledger = json.loads(final_eval.ledger_path("PoseAlignCubePlanar-v0").read_text())
     ((run,),) = [ledger["runs"]]
-    assert (run["agent"], run["seed"], run["episodes"]) == ("hacman", 1, 2)
+    assert (run["agent"], run["seed"], run["precision"], run["episodes"]) == ("hacman", 1, "fp32", 2)  # Args' bf16
     assert len(run["splits"]["train"]["success"]) == 2
     assert "left out: hacman 2" in first
     shutil.rmtree(tmp_path / "runs")
     final_eval.main()
     again = capsys.readouterr().out
-    assert "hacman seed 1: from the ledger (PoseAlignCubePlanar-v0__hacman__1__100)" in again
+    assert "hacman seed 1 (fp32): from the ledger (PoseAlignCubePlanar-v0__hacman__1__100)" in again
     table = [line for line in first.splitlines() if line.startswith("| hacman |")]
     assert table and table == [line for line in again.splitlines() if line.startswith("| hacman |")]
     other = {**run, "episodes": 3}
@@ -261,10 +295,14 @@ def test_final_eval_category_rates_pool_seeds_per_category():
     """An object's category is its name without the instance number; seeds pool per agent."""
     final_eval = load_script("benchmarks/final_eval.py")
     runs = [
-        {"agent": "hacman", "splits": {"train": {"success": [1.0, 0.0, 1.0], "objects": ["mug_00", "mug_01", "bowl_00"]}}},
-        {"agent": "hacman", "splits": {"train": {"success": [0.0], "objects": ["bowl_00"]}}},
-    ]
-    assert final_eval.category_rates(runs, ["train"]) == {"hacman": {"train": {"bowl": (0.5, 2), "mug": (0.5, 2)}}}
+        {"agent": "hacman", "precision": "bf16", "splits": {"train": {"success": [1.0, 0.0, 1.0], "objects": ["mug_00", "mug_01", "bowl_00"]}}},
+        {"agent": "hacman", "precision": "bf16", "splits": {"train": {"success": [0.0], "objects": ["bowl_00"]}}},
+        {"agent": "hacman", "precision": "fp32", "splits": {"train": {"success": [1.0], "objects": ["bowl_00"]}}},
+    ]  # fmt: skip
+    assert final_eval.category_rates(runs, ["train"]) == {
+        "hacman (bf16)": {"train": {"bowl": (0.5, 2), "mug": (0.5, 2)}},
+        "hacman (fp32)": {"train": {"bowl": (1.0, 1)}},
+    }
 
 
 @pytest.mark.parametrize("name", ["hacman", "hysac"])  # a critic's location and an actor's
