@@ -582,6 +582,43 @@ def consistency_coefficients(sigma: float) -> tuple[float, float, float]:
     return c_skip, c_out, c_in
 
 
+class MishFunction(torch.autograd.Function):
+    """mish(x) = x tanh(softplus(x)) (Misra 2019), nn.Mish's function, from one exp: with e = e^x,
+    tanh(log(1 + e)) = t = e (e + 2) / (e (e + 2) + 2); its derivative t + x sigmoid(x) (1 - t^2) is
+    computed in the forward where a gradient is wanted, so that the backward is one product. In
+    float32 at least (a bf16 input under autocast: rounded once to bf16 at the end). Why:
+    ATen's CPU mish evaluates exp, log1p and tanh per element and its backward all three again,
+    about a third of a Diff-HySAC update on an AVX2 CPU (see Mish). Equal to nn.Mish to float32
+    rounding (tests/test_agents_diffusion.py: values and gradients, also at +-20 and beyond)."""
+
+    @staticmethod
+    def forward(ctx, x):
+        xf = x.to(torch.promote_types(x.dtype, torch.float32))  # bf16 -> float32; float64 stays
+        e = xf.clamp(max=20.0).exp()  # x >= 20: t = 1 in float32, and e (e + 2) stays finite
+        n = (e + 2).mul_(e)
+        t = n.div_(n + 2)
+        if ctx.needs_input_grad[0]:
+            ctx.save_for_backward(torch.addcmul(t, xf * torch.sigmoid(xf), 1 - t * t))
+        return (xf * t).to(x.dtype)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad):
+        (slope,) = ctx.saved_tensors
+        return (grad.to(slope.dtype) * slope).to(grad.dtype)
+
+
+class Mish(nn.Module):
+    """nn.Mish through MishFunction (no parameters: a saved model loads either way). Measured with
+    ``benchmarks/mish_speed.py`` on the AVX2-only AMD EPYC, one thread: a (51200, 128) float32
+    tensor (the tiny chain's rows at 200 points) 2.0-2.6x faster forward, 1.8-1.9x forward +
+    backward; a whole update (tiny, 200 + 200 points, float32) 1.26x faster for Diff-HySAC (K = 5),
+    1.08x for Con-HySAC (2 steps)."""
+
+    def forward(self, x):
+        return MishFunction.apply(x)
+
+
 class SinusoidalPosEmb(nn.Module):
     """Transformer-style embedding of the noise level: c (S,) -> (S, dim) = [sin(c w_j), cos(c w_j)]."""
 
@@ -615,13 +652,13 @@ class ConsistencyMotion(nn.Module):
     def __init__(self, feature_dim: int, widths: tuple[int, ...], steps: int, min_std: float):
         super().__init__()
         self.steps, self.min_std, self.sigmas = steps, min_std, karras_sigmas(steps)
-        self.time_mlp = nn.Sequential(SinusoidalPosEmb(16), nn.Linear(16, 32), nn.Mish(), nn.Linear(32, 16))
+        self.time_mlp = nn.Sequential(SinusoidalPosEmb(16), nn.Linear(16, 32), Mish(), nn.Linear(32, 16))
         self.cond = nn.Linear(feature_dim, widths[0])  # the f part of the first layer (with its bias)
         self.inp_x = nn.Linear(3, widths[0], bias=False)  # the c_in x part
         self.inp_t = nn.Linear(16, widths[0], bias=False)  # the emb(c_noise) part
-        layers: list[nn.Module] = [nn.Mish()]
+        layers: list[nn.Module] = [Mish()]
         for i in range(len(widths) - 1):
-            layers += [nn.Linear(widths[i], widths[i + 1]), nn.Mish()]
+            layers += [nn.Linear(widths[i], widths[i + 1]), Mish()]
         self.mid = nn.Sequential(*layers)
         self.out = nn.Linear(widths[-1], 6)
 

@@ -1,0 +1,77 @@
+"""The chain agents' Mish (``MishFunction``) against ``nn.Mish``: one activation, then whole updates.
+
+The diffusion and consistency motion policies put every point of every sample through a Mish MLP K
+times (the tiny preset: 256 x 200 rows of 128 per step at 200 points). On CPU, ATen's mish evaluates
+exp, log1p and tanh per element, and its backward all three again; the agents' MishFunction needs one
+exp. Both are timed in this process, alternately, so that their ratio is read on one machine state:
+
+    python benchmarks/mish_speed.py                        # activation, then a Diff-HySAC update
+    python benchmarks/mish_speed.py --agents diff_hysac con_hysac hybrid_diff_td3 --updates 16
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import time
+
+import numpy as np
+import torch
+from _scripts import in_scratch_folder, load_agent, load_script
+
+
+def activation_ms(fn, x: torch.Tensor, backward: bool, repeats: int) -> float:
+    """Best-of-``repeats`` ms of fn(x) (and its backward with a fixed upstream gradient)."""
+    g = torch.ones_like(x)
+    times = []
+    for _ in range(repeats + 1):
+        xr = x.detach().requires_grad_(backward)
+        t = time.perf_counter()
+        y = fn(xr)
+        if backward:
+            y.backward(g)
+        times.append(time.perf_counter() - t)
+    return 1e3 * min(times[1:])
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--agents", nargs="+", default=["diff_hysac"])
+    parser.add_argument("--rows", type=int, default=256 * 200, help="rows of the activation (batch x points)")
+    parser.add_argument("--width", type=int, default=128)
+    parser.add_argument("--updates", type=int, default=16, help="updates per timed run (0: skip the updates)")
+    parser.add_argument("--rounds", type=int, default=2, help="alternating rounds of the update timing")
+    parser.add_argument("--threads", type=int, default=1)
+    a = parser.parse_args()
+    torch.set_num_threads(a.threads)
+    agent = load_agent(a.agents[0])
+    x = torch.randn(a.rows, a.width, generator=torch.Generator().manual_seed(0)) * 2
+    print(f"one Mish on ({a.rows}, {a.width}) float32, {a.threads} thread(s), best of 5 (ms):")
+    for backward in (False, True):
+        ref = activation_ms(torch.nn.functional.mish, x, backward, 5)
+        own = activation_ms(agent.MishFunction.apply, x, backward, 5)
+        label = "forward + backward" if backward else "forward"
+        print(f"  {label}: nn.Mish {ref:.1f}, MishFunction {own:.1f} ({ref / own:.2f}x)")
+    if a.updates <= 0:
+        return
+    update_ms = load_script("benchmarks/policy_speed.py").update_ms
+    print(f"\nms per update, --preset cpu in float32, {a.updates} updates a run, best of {a.rounds} alternating runs:")
+    for name in a.agents:
+        agent = load_agent(name)
+        args = agent.parse_args(["--preset", "cpu", "--no-bf16", "--torch-threads", str(a.threads)])
+        own, times = agent.Mish, {"nn.Mish": [], "MishFunction": []}
+        try:
+            for _ in range(a.rounds):
+                for label, cls in (("nn.Mish", torch.nn.Mish), ("MishFunction", own)):
+                    agent.Mish = cls  # the name DiffusionMotion / ConsistencyMotion build their layers from
+                    with in_scratch_folder(), contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+                        times[label].append(update_ms(agent, args, a.updates)[0])
+        finally:
+            agent.Mish = own
+        ref, mine = np.min(times["nn.Mish"]), np.min(times["MishFunction"])
+        print(f"  {name}: nn.Mish {ref:.0f}, MishFunction {mine:.0f} ({ref / mine:.2f}x)", flush=True)
+
+
+if __name__ == "__main__":
+    main()
