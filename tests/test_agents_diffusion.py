@@ -428,9 +428,9 @@ def test_paper_noise_predictor_is_diffusion_qls(agent):
     motion = agent.Actor("paper", N).motion
     emb = [m for m in motion.time_mlp if isinstance(m, torch.nn.Linear)]
     assert [(m.in_features, m.out_features) for m in emb] == [(16, 32), (32, 16)]
-    assert motion.time_mlp[0].dim == 16 and isinstance(motion.time_mlp[2], torch.nn.Mish)
+    assert motion.time_mlp[0].dim == 16 and isinstance(motion.time_mlp[2], agent.Mish)  # nn.Mish's function
     assert (motion.cond.in_features, motion.inp_x.in_features, motion.inp_t.in_features) == (128, 3, 16)
     hidden = [motion.cond.out_features] + [m.out_features for m in motion.mid if isinstance(m, torch.nn.Linear)]
     assert hidden == [256, 256, 256]
-    assert sum(isinstance(m, torch.nn.Mish) for m in motion.mid) == 3
+    assert sum(isinstance(m, agent.Mish) for m in motion.mid) == 3
     assert motion.out.in_features == 256
