@@ -569,19 +569,20 @@ def consistency_coefficients(sigma: float) -> tuple[float, float, float]:
 class MishFunction(torch.autograd.Function):
     """mish(x) = x tanh(softplus(x)) (Misra 2019), nn.Mish's function, from one exp: with e = e^x,
     tanh(log(1 + e)) = t = e (e + 2) / (e (e + 2) + 2); its derivative t + x sigmoid(x) (1 - t^2) is
-    computed in the forward where a gradient is wanted, so that the backward is one product. In
-    float32 at least (a bf16 input under autocast: rounded once to bf16 at the end). Why:
+    computed in the forward where a gradient is wanted (``slope``), so that the backward is one
+    product. In float32 at least: a bf16 input under autocast is rounded once to bf16 at the end,
+    and its layer keeps a float32 slope (twice what nn.Mish keeps, its bf16 input). Why:
     ATen's CPU mish evaluates exp, log1p and tanh per element and its backward all three again,
     about a third of a Diff-HySAC update on an AVX2 CPU (see Mish). Equal to nn.Mish to float32
     rounding (tests/test_agents_diffusion.py: values and gradients, also at +-20 and beyond)."""
 
     @staticmethod
-    def forward(ctx, x):
+    def forward(ctx, x, slope: bool):
         xf = x.to(torch.promote_types(x.dtype, torch.float32))  # bf16 -> float32; float64 stays
         e = xf.clamp(max=20.0).exp()  # x >= 20: t = 1 in float32, and e (e + 2) stays finite
         n = (e + 2).mul_(e)
         t = n.div_(n + 2)
-        if ctx.needs_input_grad[0]:
+        if slope:
             ctx.save_for_backward(torch.addcmul(t, xf * torch.sigmoid(xf), 1 - t * t))
         return (xf * t).to(x.dtype)
 
@@ -589,7 +590,7 @@ class MishFunction(torch.autograd.Function):
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad):
         (slope,) = ctx.saved_tensors
-        return (grad.to(slope.dtype) * slope).to(grad.dtype)
+        return (grad.to(slope.dtype) * slope).to(grad.dtype), None
 
 
 class Mish(nn.Module):
@@ -600,7 +601,8 @@ class Mish(nn.Module):
     1.08x for Con-HySAC (2 steps)."""
 
     def forward(self, x):
-        return MishFunction.apply(x)
+        # the grad mode is read here: inside Function.forward it is always off
+        return MishFunction.apply(x, torch.is_grad_enabled() and x.requires_grad)
 
 
 class SinusoidalPosEmb(nn.Module):

@@ -90,12 +90,14 @@ def read_run(run: Path) -> dict:
 
     A resumed run appends a new event file to the same folder; its wall time is the sum over
     files of (last event - first event), so the time between a kill and the resume is not
-    counted. ``precision`` is the learner's, from the hyperparameters text of each file.
+    counted. ``precision`` is the learner's, from the hyperparameters text that each file starts
+    with: that of the last file, the precision the run ended in (the one its saved model has, as
+    ``final_eval.py`` reads it), should a resume have switched it.
     """
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     record: dict = {"run": run.name, "wall_time_s": 0.0}
-    precisions: list[str] = []  # of each event file: a resume may give --bf16 or --no-bf16
+    precisions: list[str] = []  # of each event file, in order: a resume may give --bf16 or --no-bf16
     last: dict = {}
     series: dict[int, float] = {}  # eval step -> success; a step logged again after a resume: the later file's
     for events in sorted(run.glob("events.out.tfevents.*")):
@@ -116,7 +118,9 @@ def read_run(run: Path) -> dict:
     record["wall_time_s"] = round(record["wall_time_s"], 1)
     if not precisions:
         raise ValueError(f"run: {run} has no 'hyperparameters' text, which every agent writes first")
-    record["precision"] = "+".join(dict.fromkeys(precisions))  # "bf16+fp32": resumed in the other one
+    if len(set(precisions)) > 1:
+        print(f"{run.name}: resumed in another precision ({' then '.join(precisions)}); recorded as {precisions[-1]}")
+    record["precision"] = precisions[-1]
     for key, tag in (
         ("final_eval_success", "eval/train_success_rate"),
         ("final_eval_distance_m", "eval/train_final_distance"),
@@ -134,11 +138,14 @@ def read_run(run: Path) -> dict:
 def precision_of(hyperparameters: str) -> str:
     """'bf16' or 'fp32': the learner's precision, from the ``|param|value|`` table that an agent
     writes to TensorBoard at the start (and at every resume). A run's numerics depend on it: the
-    same seed in the other precision is another run (README, "bf16 only where the CPU has it")."""
+    same seed in the other precision is another run (README, "bf16 only where the CPU has it").
+    A table without a bf16 row is an agent without the option (``agents/diffsac.py``): float32."""
     rows = dict(line.strip("|").split("|", 1) for line in hyperparameters.splitlines() if line.count("|") == 3)
-    if rows.get("bf16") not in ("True", "False"):
-        raise ValueError(f"hyperparameters: no |bf16|True| or |bf16|False| row in {hyperparameters[:200]!r}")
-    return "bf16" if rows["bf16"] == "True" else "fp32"
+    if "param" not in rows:
+        raise ValueError(f"hyperparameters: not an agent's |param|value| table: {hyperparameters[:200]!r}")
+    if rows.get("bf16", "False") not in ("True", "False"):
+        raise ValueError(f"hyperparameters: bf16 must be True or False, got {rows['bf16']!r}")
+    return "bf16" if rows.get("bf16") == "True" else "fp32"
 
 
 def run_key(record: dict) -> tuple[str, int, str]:
@@ -245,7 +252,9 @@ def machine() -> str:
 
 
 def run_folder(env_id: str, agent: str, seed: int) -> Path | None:
-    """The newest ``runs/{env_id}__{agent}__{seed}__{time}`` folder, or None."""
+    """The newest ``runs/{env_id}__{agent}__{seed}__{time}`` folder, or None. Of one seed in both
+    precisions on one machine only the newer is read: collect (and evaluate) the first before the
+    second is started, as was done for HACMan's float32 seeds."""
     runs = sorted((ROOT / "runs").glob(f"{env_id}__{agent}__{seed}__*"), key=lambda p: int(p.name.split("__")[-1]))
     return runs[-1] if runs else None
 
@@ -336,7 +345,11 @@ def main():
         if run is None:
             continue
         record = {"agent": agent, "seed": seed, "finished": (run / f"{agent}.cleanrl_model").is_file()}
-        record.update(read_run(run))
+        try:
+            record.update(read_run(run))
+        except ValueError as err:  # e.g. a run killed before it wrote anything: the others still count
+            print(f"{run.name}: not collected: {err}", flush=True)
+            continue
         record.update(machine=here, collected=today)
         found.append(record)
         print(json.dumps(record), flush=True)

@@ -37,7 +37,9 @@ def activation_ms(fn, x: torch.Tensor, backward: bool, repeats: int) -> float:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--agents", nargs="+", default=["diff_hysac"])
+    parser.add_argument(
+        "--agents", nargs="+", default=["diff_hysac"], choices=["diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3"]
+    )
     parser.add_argument("--rows", type=int, default=256 * 200, help="rows of the activation (batch x points)")
     parser.add_argument("--width", type=int, default=128)
     parser.add_argument("--updates", type=int, default=16, help="updates per timed run (0: skip the updates)")
@@ -50,7 +52,7 @@ def main():
     print(f"one Mish on ({a.rows}, {a.width}) float32, {a.threads} thread(s), best of 5 (ms):")
     for backward in (False, True):
         ref = activation_ms(torch.nn.functional.mish, x, backward, 5)
-        own = activation_ms(agent.MishFunction.apply, x, backward, 5)
+        own = activation_ms(agent.Mish(), x, backward, 5)
         label = "forward + backward" if backward else "forward"
         print(f"  {label}: nn.Mish {ref:.1f}, MishFunction {own:.1f} ({ref / own:.2f}x)")
     if a.updates <= 0:

@@ -47,7 +47,8 @@ def read_scalars(run: Path, tag: str) -> tuple[np.ndarray, np.ndarray]:
 
 def collect(root: Path, env_id: str, tag: str) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
     """{agent: [(steps, values) per seed]}; of several folders of one (agent, seed), e.g. a run
-    restarted from scratch, only the newest counts (as in benchmarks/learning.py)."""
+    restarted from scratch, only the newest counts (as in benchmarks/learning.py). The folder names
+    do not carry the precision: a plot of both precisions apart is made from the ledger."""
     newest: dict[tuple[str, str], Path] = {}
     for run in (p for p in root.iterdir() if p.is_dir()):
         parts = run.name.split("__")

@@ -91,13 +91,13 @@ def test_mish_is_nn_mish_in_value_and_gradient(name):
     ya.backward(grad), yb.backward(grad)
     torch.testing.assert_close(a.grad, b.grad, rtol=1e-5, atol=2e-5)
     assert torch.equal(ya[-4:].detach(), x[-4:]) and torch.equal(a.grad[-3:], grad[-3:])  # x > 20: the identity
-    assert torch.autograd.gradcheck(agent.MishFunction.apply, (torch.randn(64, dtype=torch.float64) * 4).requires_grad_())
+    assert torch.autograd.gradcheck(agent.Mish(), (torch.randn(64, dtype=torch.float64) * 4).requires_grad_())
     h = x[:-1].bfloat16()  # bf16 in, bf16 out, the float32 result rounded once
     assert agent.Mish()(h).dtype == torch.bfloat16
     torch.testing.assert_close(agent.Mish()(h), torch.nn.Mish()(h), rtol=8e-3, atol=1e-5)
-    with torch.no_grad():
-        y = agent.MishFunction.apply(a)
-    assert y.grad_fn is None
+    with torch.no_grad():  # no graph, and no slope computed for it (an input that requires grad too)
+        y = agent.Mish()(a)
+    assert y.grad_fn is None and torch.equal(y, ya.detach())
     assert not list(agent.Mish().parameters())  # so the swap for nn.Mish keeps every saved model's state_dict
 
 

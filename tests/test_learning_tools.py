@@ -108,11 +108,16 @@ def test_every_train_object_is_evaluated():
 
 
 def test_a_runs_precision_is_read_from_its_hyperparameters_text(tmp_path):
-    """read_run's precision: bf16 or fp32 from the |bf16|...| row of each event file's table (a run
-    resumed in the other precision says both); a folder without the table is a ValueError."""
+    """read_run's precision: bf16 or fp32 from the |bf16|...| row of the event files' tables (a run
+    resumed in the other precision: the last one's, the precision its model was saved in); no bf16
+    row is an agent without the option, float32; a folder without the table is a ValueError."""
     assert learning.precision_of("|param|value|\n|-|-|\n|bf16|False|\n|net|tiny|") == "fp32"
-    with pytest.raises(ValueError, match=r"hyperparameters: no \|bf16\|True\| or"):
-        learning.precision_of("|param|value|\n|-|-|\n|net|tiny|")
+    assert learning.precision_of("|param|value|\n|-|-|\n|bf16|True|") == "bf16"
+    assert learning.precision_of("|param|value|\n|-|-|\n|net|tiny|") == "fp32"  # e.g. diffsac
+    with pytest.raises(ValueError, match="hyperparameters: bf16 must be True or False, got 'yes'"):
+        learning.precision_of("|param|value|\n|-|-|\n|bf16|yes|")
+    with pytest.raises(ValueError, match=r"hyperparameters: not an agent's \|param\|value\| table"):
+        learning.precision_of("some text")
     import time
 
     folder = tmp_path / "Env-v0__hysac__1__100"
@@ -120,7 +125,7 @@ def test_a_runs_precision_is_read_from_its_hyperparameters_text(tmp_path):
     assert learning.read_run(folder)["precision"] == "fp32"
     time.sleep(1.1)  # a second event file (names carry the second), as a resumed run writes
     write_run(folder, [0.3], first_step=10000, bf16=True)
-    assert learning.read_run(folder)["precision"] == "fp32+bf16"
+    assert learning.read_run(folder)["precision"] == "bf16"
     from torch.utils.tensorboard import SummaryWriter
 
     with SummaryWriter(str(tmp_path / "bare")) as writer:
