@@ -103,6 +103,13 @@ def in_scratch_folder() -> Iterator[Path]:
             os.chdir(cwd)
 
 
+def run_key(record: dict) -> tuple[str, int, str]:
+    """A ledger record's run: (agent, seed, precision), the same seed in bf16 and in fp32 being two
+    runs (learning.py's records; final_eval.py's add the number of episodes). Every record since
+    2026-12-17 says its precision; the ledgers' earlier records were given theirs then (all bf16:
+    the Xeon's preset)."""
+    return record["agent"], record["seed"], record["precision"]
+
 def read_ledger(path: Path, env_id: str) -> dict:
     """A committed ledger of one task (``docs/results/<kind>_<env_id>.json``): ``{"env_id": str,
     "runs": [record, ...], ...}``; an empty one where the file does not exist yet.

@@ -16,8 +16,9 @@ Each evaluated run's episodes are also merged into the committed ledger
 ``docs/results/final_eval_<env_id>.json`` (one record per agent, seed, precision and number of
 episodes; a new evaluation replaces the old one), and the pooled figures are over the ledger's
 records of the requested agents and seeds, per agent and precision (a model evaluates in the
-precision it learned in, bf16 or fp32; the same seed in both is two runs, not two seeds): a seed whose run folder is gone (runs/ does not outlive its machine)
-is pooled from its recorded episodes. The ledger holds the evaluations made since 2026-12-14.
+precision it learned in, bf16 or fp32; the same seed in both is two runs, not two seeds): a seed
+whose run folder is gone (runs/ does not outlive its machine) is pooled from its recorded episodes.
+The ledger holds the evaluations made since 2026-12-14.
 
     python benchmarks/final_eval.py --env-id PoseAlignCubePlanar-v0 --episodes 200
     python benchmarks/final_eval.py --env-id PoseAlignPlanar-v0 --agents hacman hysac --episodes 96
@@ -34,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 from _scripts import HYBRID_AGENTS as AGENTS
-from _scripts import ROOT, in_scratch_folder, load_agent, load_script, read_ledger, saved_args, write_ledger
+from _scripts import ROOT, in_scratch_folder, load_agent, load_script, read_ledger, run_key, saved_args, write_ledger
 
 SPLITS = ("train", "unseen_instance", "unseen_category")
 
@@ -98,7 +99,7 @@ def merge_runs(kept: list[dict], new: list[dict]) -> list[dict]:
     """The ledger's runs after an evaluation: a new run replaces the kept one of the same agent,
     seed, precision and number of episodes; sorted by agent (``AGENTS``), precision, seed, then
     episodes."""
-    key = lambda r: (r["agent"], r["seed"], r["precision"], r["episodes"])  # noqa: E731
+    key = lambda r: (*run_key(r), r["episodes"])  # noqa: E731
     merged = {key(r): r for r in kept} | {key(r): r for r in new}
     return sorted(
         merged.values(), key=lambda r: (AGENTS.index(r["agent"]), r["precision"], r["seed"], r["episodes"])
@@ -148,12 +149,12 @@ def main():
     book["runs"] = merge_runs(book["runs"], runs)
     if runs:
         write_ledger(ledger, book)
-    evaluated = {(r["agent"], r["seed"], r["precision"]) for r in runs}
+    evaluated = {run_key(r) for r in runs}
     recorded = [
         r
         for r in book["runs"]
         if r["agent"] in a.agents and r["seed"] in a.seeds and r["episodes"] == a.episodes
-        and (r["agent"], r["seed"], r["precision"]) not in evaluated
+        and run_key(r) not in evaluated
     ]
     for r in recorded:
         print(f"{r['agent']} seed {r['seed']} ({r['precision']}): from the ledger ({r['run']})")

@@ -40,7 +40,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _scripts import HYBRID_AGENTS, read_ledger, write_ledger
+from _scripts import HYBRID_AGENTS, read_ledger, run_key, write_ledger
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -146,12 +146,6 @@ def precision_of(hyperparameters: str) -> str:
     if rows.get("bf16", "False") not in ("True", "False"):
         raise ValueError(f"hyperparameters: bf16 must be True or False, got {rows['bf16']!r}")
     return "bf16" if rows.get("bf16") == "True" else "fp32"
-
-
-def run_key(record: dict) -> tuple[str, int, str]:
-    """A ledger record's identity: (agent, seed, precision). Every record since 2026-12-17 says its
-    precision; the ledgers' earlier records were given theirs then (all bf16: the Xeon's preset)."""
-    return record["agent"], record["seed"], record["precision"]
 
 
 def first_step_at(series: list[list[float]], bar: float) -> int | None:
