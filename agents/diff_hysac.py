@@ -146,7 +146,7 @@ class Args:
 
 def native_bf16() -> bool:
     """Whether this CPU computes bf16 matmuls natively, as oneDNN judges it (x86: AVX512 or AMX;
-    arm: BF16): only there is bf16 autocast faster than float32 (~2x on the Xeon of the README's
+    arm: BF16): only there is bf16 autocast faster than float32 (1.1-1.8x on the Xeon of the README's
     runs). Elsewhere PyTorch emulates it: measured on an AVX2-only AMD EPYC (Zen 3), tiny net at
     200 + 200 points, HACMan 0.43 updates/s in bf16 against 4.24 in float32, HySAC 0.20 against 2.11."""
     try:
@@ -159,7 +159,7 @@ PRESETS = {
     "paper": {},
     # CPU-sized (2 cores: env and learner); measured per 20k env steps: HACMan ~25 min, HySAC ~55 min (README)
     # (torch_threads 1: with the env on the other core, 2 threads measured 5-10x slower;
-    # bf16: ~2x faster where the CPU has it, ~10x slower where emulated: native_bf16)
+    # bf16: 1.1-1.8x faster where the CPU has it, ~10x slower where emulated: native_bf16)
     "cpu": {
         "net": "tiny",
         "num_points": 200,
