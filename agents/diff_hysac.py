@@ -181,8 +181,10 @@ def parse_args(argv: list[str] | None = None) -> Args:
     argv = sys.argv[1:] if argv is None else argv
     preset = "paper"
     for i, a in enumerate(argv):
-        if a.startswith("--preset"):
-            preset = a.split("=", 1)[1] if "=" in a else argv[i + 1]
+        if a == "--preset" or a.startswith("--preset="):
+            preset = a.split("=", 1)[1] if "=" in a else (argv[i + 1] if i + 1 < len(argv) else "")
+    if preset not in PRESETS:  # read before tyro parses: its defaults depend on it
+        raise SystemExit(f"error: --preset must be one of {', '.join(PRESETS)}, got {preset!r}")
     args = tyro.cli(Args, args=argv, default=dataclasses.replace(Args(), preset=preset, **PRESETS[preset]))
     return with_saved_args(args, argv)
 

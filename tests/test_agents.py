@@ -26,6 +26,7 @@ from conftest import (
 import nonprehensile_gym  # noqa: F401
 
 hacman, hysac = load_agent("hacman"), load_agent("hysac")
+HYBRID_AGENTS = ["hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3"]
 N = AGENT_TEST_POINTS  # the test setting of conftest.small_args
 
 
@@ -65,15 +66,24 @@ def test_paper_backbone_has_hacmans_size():
 
 
 def test_buffer_keeps_xyz_and_flow_within_a_quarter_millimetre():
+    """Anywhere in the crop (its 8 corners included: up to 0.5 m above the bin's centre) within 0.25 mm;
+    within 0.25 m of the bin's centre (where the object is) within 2^-13 m = 0.12 mm, which needs the
+    centre subtracted before float16 (absolute x = 0.5 m would round by up to 0.24 mm)."""
+    from nonprehensile_gym.observation import CROP_HIGH, CROP_LOW
+
     rb = hacman.ReplayBuffer(10, N, 1, "cpu")
     rng = np.random.default_rng(0)
-    points = (hacman.BIN_CENTER + rng.uniform(-0.27, 0.27, (2 * N, 3)) * [1, 1, 0.9] + [0, 0, 0.2]).astype(
-        np.float32
-    )
+    points = hacman.BIN_CENTER + rng.uniform(-0.27, 0.27, (2 * N, 3)) * [1, 1, 0.9] + [0, 0, 0.2]
+    corners = np.array([[(CROP_LOW, CROP_HIGH)[(c >> k) & 1][k] for k in range(3)] for c in range(8)])
+    points[N : N + 8] = corners  # background rows
+    points = points.astype(np.float32)
     flow = np.concatenate([rng.uniform(-0.5, 0.5, (N, 3)), np.zeros((N, 3))]).astype(np.float32)
     i = rb.add_obs(points, flow)
     p, f = rb.observations(np.array([i]))
-    assert np.abs(p[0].numpy() - points).max() <= 2.5e-4
+    error = np.abs(p[0].numpy() - points)
+    assert error.max() <= 2.5e-4
+    near = np.abs(points - hacman.BIN_CENTER).max(1) < 0.25
+    assert near.sum() > N // 4 and error[near].max() <= 2.0**-13 + 1e-7  # (+ float32 rounding)
     assert np.abs(f[0].numpy() - flow).max() <= 2.5e-4
 
 
@@ -186,75 +196,148 @@ def test_hacman_target_equals_its_formula_on_a_hand_built_example():
 
 
 # ----------------------------------------------------------------------------------- the boundary rule
-class InjectPhysicsError(gym.Wrapper):
-    """Makes the env's 4th step a diverged simulation, as the env reports one."""
+class DivergeAtStep4(gym.Wrapper):
+    """A real divergence: a NaN object velocity before the 4th step of each episode, as a solver
+    blow-up would leave it; the env itself detects it and reports ``physics_error``."""
 
     def reset(self, **kwargs):
         self.t = 0
         return self.env.reset(**kwargs)
 
     def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(action)
         self.t += 1
         if self.t == 4:
-            obs = {k: np.zeros_like(v) for k, v in obs.items()}
-            info = dict(info, physics_error="injected", is_success=False)
-            reward, terminated, truncated = -123.0, False, True
-        return obs, reward, terminated, truncated, info
+            self.env.unwrapped.task.physics.data.qvel[6] = np.nan
+        return self.env.step(action)
 
 
-def test_buffer_never_stores_a_boundary_or_physics_error_transition():
-    """Driven through a real vector env (2 workers, NEXT_STEP autoreset): the transitions stored
-    are exactly the within-episode ones, linked observation to observation."""
+@pytest.fixture(scope="module")
+def vector_steps():
+    """30 steps of a real vector env (2 workers, NEXT_STEP autoreset, worker 0 diverging at every
+    episode's 4th step): the initial observation and, per step, the actions and what step returned."""
 
-    def thunk(inject):
+    def thunk(diverge):
         def make():
             env = gym.make("PoseAlignCubePlanar-v0", num_points=N, camera_resolution=64)
-            return InjectPhysicsError(env) if inject else env
+            return DivergeAtStep4(env) if diverge else env
 
         return make
 
     envs = gym.vector.AsyncVectorEnv(
         [thunk(True), thunk(False)], autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP
     )
-    rb = hacman.ReplayBuffer(1000, N, 2, "cpu")
     obs, _ = envs.reset(seed=3)
-    obs_ids = np.array([rb.add_obs(obs["points"][i], obs["goal_flow"][i]) for i in range(2)])
-    prev_done = np.zeros(2, bool)
-    rng = np.random.default_rng(0)
-    expected, saw_reset_step, saw_error, expected_terminated, truncated_stored = 0, 0, 0, 0, 0
+    rng, steps = np.random.default_rng(0), []
     for _ in range(30):
         location, motion = rng.integers(0, N, 2), rng.uniform(-1, 1, (2, 3)).astype(np.float32)
-        next_obs, rewards, terminations, truncations, infos = envs.step(
-            {"location": location, "motion": motion}
-        )
+        steps.append((location, motion, *envs.step({"location": location, "motion": motion})))
+    envs.close()
+    return obs, steps
+
+
+@pytest.mark.parametrize("name", HYBRID_AGENTS)
+def test_buffer_never_stores_a_boundary_or_physics_error_transition(name, vector_steps):
+    """Every agent's store_transitions on the same real vector-env steps stores exactly the
+    within-episode transitions, in order, each with its own observation and next observation
+    (within the float16 rounding of the buffer): built here independently of the agent's code."""
+    agent = load_agent(name)
+    obs, steps = vector_steps
+    rb = agent.ReplayBuffer(1000, N, 2, "cpu")
+    obs_ids = np.array([rb.add_obs(obs["points"][i], obs["goal_flow"][i]) for i in range(2)])
+    current = [(obs["points"][i], obs["goal_flow"][i]) for i in range(2)]  # each worker's observation
+    prev_done, expected = np.zeros(2, bool), []
+    saw_reset_step = saw_error = truncated_stored = 0
+    for location, motion, next_obs, rewards, terminations, truncations, infos in steps:
         for i in range(2):
+            nxt = (next_obs["points"][i], next_obs["goal_flow"][i])
             if prev_done[i]:
-                assert rewards[i] == 0.0  # the NEXT_STEP reset step
+                assert rewards[i] == 0.0  # the NEXT_STEP reset step: nothing to learn from
                 saw_reset_step += 1
-            elif infos.get("_physics_error", np.zeros(2, bool))[i]:
+            elif "physics_error" in infos and infos["_physics_error"][i]:
+                assert i == 0 and truncations[i]  # the env reports the divergence and ends the episode
                 saw_error += 1
             else:
-                expected += 1
-                expected_terminated += int(terminations[i])
+                expected.append((current[i], nxt, location[i], motion[i], rewards[i], terminations[i]))
                 truncated_stored += int(truncations[i])
-        hacman.store_transitions(
-            rb, obs_ids, prev_done, next_obs, location, motion, rewards, terminations, infos
-        )
+            current[i] = nxt
+        agent.store_transitions(rb, obs_ids, prev_done, next_obs, location, motion, rewards, terminations, infos)
         prev_done = terminations | truncations
-    envs.close()
-    assert saw_reset_step >= 2 and saw_error >= 2 and len(rb) == expected
-    # success is stored as terminated (no bootstrap); a 10-step truncation as not terminated (bootstrap)
-    assert rb.terminated[: rb.end].sum() == expected_terminated and truncated_stored >= 1
-    stored_rewards = rb.reward[: rb.end]
-    assert np.all(stored_rewards < 0.0)  # no reset step (reward 0) and no injected error (-123)
-    assert np.all(stored_rewards > -1.0)
-    # each stored observation is a real observation: no placeholder zeros from the diverged step
-    points, _ = rb.observations(np.arange(rb.obs_written))
-    assert points.abs().sum(dim=(1, 2)).min() > 0
-    # within an episode, a transition's next observation is the following transition's observation
-    nexts = set(rb.next_obs_id[: rb.end].tolist())
-    assert len(nexts) == rb.end  # every observation stored once
+    assert saw_reset_step >= 2 and saw_error >= 2 and truncated_stored >= 1
+    assert len(rb) == len(expected) == rb.end
+    follows = {id(t[0][0]): k for k, t in enumerate(expected)}  # an observation -> its transition
+    links = 0
+    for k, ((o, f), (o2, f2), loc, mot, rew, term) in enumerate(expected):
+        assert (rb.location[k], rb.reward[k], rb.terminated[k]) == (loc, np.float32(rew), float(term))
+        np.testing.assert_array_equal(rb.motion[k], mot)
+        for ids, (want_points, want_flow) in ((rb.obs_id, (o, f)), (rb.next_obs_id, (o2, f2))):
+            points, flow = rb.observations(ids[k : k + 1])
+            np.testing.assert_allclose(points[0].numpy(), want_points, rtol=0, atol=2.5e-4)
+            np.testing.assert_allclose(flow[0].numpy(), want_flow, rtol=0, atol=2.5e-4)
+        if id(o2) in follows:  # the same worker's next transition starts from this one's next observation
+            assert rb.obs_id[follows[id(o2)]] == rb.next_obs_id[k]  # linked by id: stored once
+            links += 1
+    assert links >= 20
+    # a success is stored as terminated (no bootstrap), a 10-step truncation as not terminated (bootstrap)
+    assert np.all(rb.reward[: rb.end] > -1.0) and np.all(rb.reward[: rb.end] < 0.0)
+
+
+@pytest.mark.parametrize("name", HYBRID_AGENTS)
+def test_buffer_ring_wraps_without_serving_an_overwritten_observation(name):
+    """A buffer of 8 transitions (13 observation slots) through 300 vector steps of 2 workers with
+    episodes of 1-4 steps: after every step each transition it holds serves its own observation and
+    next observation (never a slot overwritten since), it keeps most of the last 8, and its saved
+    state samples what it did."""
+    agent = load_agent(name)
+    rb = agent.ReplayBuffer(8, N, 2, "cpu")
+    rng = np.random.default_rng(0)
+    count = 0
+
+    def observation():  # a fresh observation, numbered exactly in the flow (k / 256 is exact in float16)
+        nonlocal count
+        count += 1
+        points = (agent.BIN_CENTER + rng.uniform(-0.2, 0.2, (2 * N, 3))).astype(np.float32)
+        flow = np.zeros((2 * N, 3), np.float32)
+        flow[:N] = count / 256
+        return points, flow
+
+    def number(ids):  # the observation numbers the buffer serves for these ids
+        return (rb.observations(ids)[1][:, 0, 0] * 256).round().long().tolist()
+
+    first = [observation() for _ in range(2)]
+    obs_ids = np.array([rb.add_obs(*o) for o in first])
+    current, prev_done = [count - 1, count], np.zeros(2, bool)
+    lengths, ages, expected = rng.integers(1, 5, 2), np.zeros(2, int), []
+    for _ in range(300):
+        nxt = [observation() for _ in range(2)]
+        numbers = [count - 1, count]
+        next_obs = {"points": np.stack([o[0] for o in nxt]), "goal_flow": np.stack([o[1] for o in nxt])}
+        terminations, truncations = np.zeros(2, bool), np.zeros(2, bool)
+        for i in range(2):
+            if not prev_done[i]:
+                ages[i] += 1
+                terminations[i] = ages[i] == lengths[i] and rng.random() < 0.5
+                truncations[i] = ages[i] == lengths[i] and not terminations[i]
+                expected.append((current[i], numbers[i]))
+            else:
+                ages[i], lengths[i] = 0, rng.integers(1, 5)
+            current[i] = numbers[i]
+        agent.store_transitions(
+            rb, obs_ids, prev_done, next_obs, rng.integers(0, N, 2), rng.uniform(-1, 1, (2, 3)),
+            np.full(2, -0.1, np.float32), terminations, {},
+        )  # fmt: skip
+        prev_done = terminations | truncations
+        held = np.arange(rb.start, rb.end) % rb.size
+        served = list(zip(number(rb.obs_id[held]), number(rb.next_obs_id[held]), strict=True))
+        assert served == expected[rb.start : rb.end]
+    assert rb.obs_written > 10 * rb.obs_slots and rb.end == len(expected) > 10 * rb.size
+    assert len(rb) >= rb.size // 2  # observations are dropped with their transitions, not much more
+    restored = agent.ReplayBuffer(8, N, 2, "cpu")
+    restored.load_state_dict(rb.state_dict())
+    a, b = rb.sample(16, np.random.default_rng(1)), restored.sample(16, np.random.default_rng(1))
+    for key in ("location", "motion", "reward", "terminated"):
+        assert torch.equal(a[key], b[key])
+    for key in ("obs", "next_obs"):
+        assert all(torch.equal(x, y) for x, y in zip(a[key], b[key], strict=True))
 
 
 # ----------------------------------------------------------------------------------- end to end
@@ -275,7 +358,7 @@ def test_same_seed_gives_identical_first_losses(name, tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("name", ["hacman", "hysac"])
-def test_help_lists_the_issue_fields_and_cpu_preset_overrides(name):
+def test_help_lists_the_issue_fields_and_cpu_preset_overrides(name, capsys):
     agent = load_agent(name)
     fields = {f.name for f in dataclasses.fields(agent.Args)}
     required = [
@@ -326,9 +409,15 @@ def test_help_lists_the_issue_fields_and_cpu_preset_overrides(name):
     ) == (1e-4, 64, 0.99, 0.005, 1_000_000, 2.0, 10_000, 400, "PoseAlign6D-v0")
     cpu = agent.parse_args(["--preset", "cpu", "--utd", "1.0"])
     assert cpu.net == "tiny" and cpu.num_points == 200 and cpu.utd == 1.0
-
-
-HYBRID_AGENTS = ["hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3"]
+    with pytest.raises(SystemExit) as exit_info:
+        agent.parse_args(["--help"])
+    assert exit_info.value.code == 0
+    shown = capsys.readouterr().out
+    missing = [f for f in required if f"--{f.replace('_', '-')}" not in shown]
+    assert not missing, f"--help does not list {missing}"
+    for bad in (["--preset", "gpu"], ["--preset=gpu"], ["--preset"]):  # a clear error, not a KeyError
+        with pytest.raises(SystemExit, match="--preset must be one of paper, cpu"):
+            agent.parse_args(bad)
 
 
 def x86_cpu_flags() -> set[str] | None:

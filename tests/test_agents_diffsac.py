@@ -50,8 +50,6 @@ def test_vp_schedule_turns_any_action_into_noise_within_K_steps(K):
     # the DDPM posterior of the last step (k = 1) is a^0 itself: coefficient 1 on a0_hat, variance 0
     assert math.isclose(s["coef_x0"][0].item(), 1.0, rel_tol=1e-5) and s["coef_xk"][0].abs() < 1e-6
     assert s["posterior_var"][0] == 0.0
-    linear = 1 - torch.linspace(1e-4, 2e-2, 5)
-    assert linear.prod() > 0.9  # the pitfall this schedule avoids
 
 
 # ----------------------------------------------------------------------------------- the chain log-likelihood
@@ -285,7 +283,8 @@ def test_trains_saves_resumes_reloads_and_evaluates(policy, tmp_path, monkeypatc
     evaluated = diffsac.train(small_args(policy=other, load_model=str(run_dir / "diffsac.cleanrl_model"), eval_only=True,
                                          eval_episodes=3))  # fmt: skip
     (_, returns), = evaluated["eval"]
-    assert len(returns) == 3 and all(r >= 0.0 for r in returns)
+    # the saved architecture's policy: its first two episodes are the training run's last evaluation
+    assert len(returns) == 3 and returns[:2] == full["eval"][-1][1]
     # the deterministic evaluation is reproducible: the final evaluation of the training run
     again = diffsac.train(small_args(load_model=str(run_dir / "diffsac.cleanrl_model"), eval_only=True))
     assert again["eval"][0][1] == full["eval"][-1][1]

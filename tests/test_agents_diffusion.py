@@ -114,8 +114,6 @@ def test_vp_schedule_turns_the_action_into_noise_for_any_k(agent, K):
     # the posterior coefficients: the last step (k = 1) returns the predicted clean action itself
     assert math.isclose(s["coef_x0"][0].item(), 1.0, rel_tol=1e-5) and abs(s["coef_xk"][0].item()) < 1e-6
     assert s["posterior_var"][0].item() < 1e-7  # zero posterior variance at k = 1: hence the floor
-    linear_alpha_bar_5 = float(np.prod(1 - np.linspace(1e-4, 2e-2, 5)))
-    assert linear_alpha_bar_5 > 0.9
 
 
 def test_chain_step_mean_is_ddpms_posterior_mean():
@@ -144,13 +142,27 @@ def test_chain_step_mean_is_ddpms_posterior_mean():
 @pytest.mark.parametrize("kind", ["diffusion", "consistency"])
 def test_chain_log_prob_is_the_sum_of_the_steps_gaussians_plus_the_tanh_correction(kind):
     """log pi(path) = sum_k log N(a^(k-1); mu_k, sigma_k^2) - log|d tanh(a^0) / d a^0|, each term
-    computed here by torch.distributions from the recorded path."""
+    computed here by torch.distributions from the recorded path, each step's distribution recomputed
+    from the step's recorded input at the step's own level (k = K..1, or the consistency sigmas)."""
     m = diffusion(K=5) if kind == "diffusion" else consistency(steps=2)
     feature = torch.randn(7, 5, F_DIM)
     torch.manual_seed(1)
     motion, log_prob, trace = m.chain(feature, trace=True)
     steps = 5 if kind == "diffusion" else 2
     assert len(trace["mean"]) == steps and motion.shape == (7, 5, 3) and log_prob.shape == (7, 5)
+    # the path: step j's distribution is the model's at step j's input and level, and (diffusion)
+    # its sample is the next step's input
+    levels = range(5, 0, -1) if kind == "diffusion" else m.sigmas
+    inputs = trace["x"][:-1] if kind == "diffusion" else trace["x"]
+    with torch.no_grad():
+        for j, (x, level) in enumerate(zip(inputs, levels, strict=True)):
+            mean, std = m.step_distribution(x, level, m.cond(feature))
+            torch.testing.assert_close(trace["mean"][j], mean, rtol=0, atol=0)
+            torch.testing.assert_close(trace["std"][j], std, rtol=0, atol=0)
+            if kind == "diffusion":
+                torch.testing.assert_close(trace["x"][j + 1], mean + std * trace["z"][j], rtol=0, atol=0)
+    if kind == "consistency":  # the first input is pure noise at sigma_max, the second a re-noised sample
+        assert trace["x"][0].std() > 10 * trace["x"][1].std() > 0
     # each step's sample: the next step's input (diffusion) or the step's output (consistency)
     outputs = (
         trace["x"][1:]

@@ -179,9 +179,23 @@ def test_bad_arguments_list_the_valid_values():
         ({"depth_noise": {"dropout": 1.5}}, "dropout"),
         ({"render_mode": "human"}, "rgb_array"),
         ({"friction_scale_range": (2.0, 1.0)}, "friction_scale_range"),
+        ({"scales": []}, "scales"),
+        ({"scales": [1.0, -0.5]}, "scales"),
+        ({"poke_params": {"push_distance": 0.1}}, "poke_params: must be a PokeParams"),
+        ({"config": {"goal": "planar"}}, "config: must be a TaskConfig"),
+        ({"include_normals": "yes"}, "include_normals"),
+        ({"objects": "can_00"}, "objects: must be a list"),
+        ({"depth_noise": 0.003}, "depth_noise: must be None, a DepthNoise or a dict"),
+        ({"success_distance": 0.0}, "success_distance"),
+        ({"render_poke_fps": 30}, "render_poke_fps: needs render_mode='rgb_array'"),
+        ({"render_mode": "rgb_array", "render_poke_fps": 1e6}, r"render_poke_fps: must be in \(0, "),
+        ({"no_such_option": 1}, "valid"),
     ]:
         with pytest.raises(ValueError, match=message):
             PoseAlign6DEnv(**kwargs)
+    for time_limit in (0, 2.5, True):
+        with pytest.raises(ValueError, match="time_limit: must be an integer >= 1"):
+            suite.load("cube_planar", environment_kwargs={"time_limit": time_limit})
 
 
 def test_a_diverged_simulation_ends_the_episode_and_says_so():

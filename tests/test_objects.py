@@ -80,17 +80,21 @@ def test_objects_compile_and_rest_in_their_stable_poses(object_set):
 
 def test_fragment_has_exact_mass_and_scales(procedural44):
     asset = procedural44["mug_00"]
+    half_sizes = []
     for scale in (0.8, 1.2):
         physics = mjcf.Physics.from_mjcf_model(asset.mjcf(scale=scale, density=50.0))
         mass = physics.model.body_mass[1]
         assert mass == pytest.approx(50.0 * asset.mass_properties.volume * scale**3, rel=1e-9)
         aabb = physics.model.geom_aabb  # (ngeom, 6): centre, half-size in geom frames
         assert aabb.shape[0] == len(asset.collision_paths) + 1
+        half_sizes.append(aabb[:, 3:])
+    # every part (and the visual mesh) is scaled: its extent grows by 1.2 / 0.8
+    np.testing.assert_allclose(half_sizes[1], 1.5 * half_sizes[0], rtol=1e-6)
     with pytest.raises(ValueError, match="scale"):
         asset.mjcf(scale=0.0)
 
 
-def test_objects_fall_and_settle_in_the_benchmark_mass_range(procedural44):
+def test_benchmark_density_gives_gram_scale_masses(procedural44):
     """Density 50 kg/m^3 gives objects of about a gram to a few tens of grams."""
     masses = [50.0 * a.mass_properties.volume * 1000 for a in procedural44]
     assert 0.5 < min(masses) and max(masses) < 60.0

@@ -90,6 +90,12 @@ def test_depth_noise_moves_points_and_drops_some():
     raw_noisy = noisy.task.cameras.cast(model, data, geom, np.random.default_rng(0), noisy.task.depth_noise)[0]
     assert 0.6 * len(raw_clean) < len(raw_noisy) < 0.8 * len(raw_clean)
     assert not np.array_equal(a["points"], b["points"])
+    # without dropout every ray still returns, moved along itself by N(0, depth_std^2): the RMS
+    # displacement is depth_std (rays are unit vectors): depth_std acts, at its scale
+    moved = clean.task.cameras.cast(model, data, geom, np.random.default_rng(0), DepthNoise(depth_std=0.003))[0]
+    assert moved.shape == raw_clean.shape and len(raw_clean) > 500
+    shift = np.linalg.norm(moved - raw_clean, axis=1)
+    assert 0.9 * 0.003 < np.sqrt(np.mean(shift**2)) < 1.1 * 0.003
     with pytest.raises(ValueError, match="depth_std"):
         DepthNoise(depth_std=-1.0)
 

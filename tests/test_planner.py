@@ -37,6 +37,7 @@ def test_search_restores_the_state_exactly(objects, goal, seed):
     plain.reset(seed=seed)
     # a beam exercises both levels: first pokes via task.poke, second pokes on a fresh cast
     policy = OracleSearchPolicy(k=6, beam=2, k2=3, seed=0)
+    predictions = 0
     for _ in range(2):
         rng_before = searched.np_random.bit_generator.state
         plan = policy.search(searched)
@@ -45,10 +46,12 @@ def test_search_restores_the_state_exactly(objects, goal, seed):
         step_searched = searched.step(plan.action)
         _same_step(step_searched, plain.step(plan.action))
         # determinism makes the planner's prediction exact
-        if np.isfinite(plan.predicted_score):
+        if np.isfinite(plan.predicted_score):  # (not when every simulated poke was invalid)
             assert plan.predicted_distance == step_searched[4]["distance"]
+            predictions += 1
         if step_searched[2] or step_searched[3]:
             break
+    assert predictions >= 1  # the exactness was checked at least once
 
 
 def test_same_seed_same_plan():
