@@ -115,8 +115,8 @@ def test_hysac_critic_target_and_actor_loss_equal_hand_computed_values():
 
 
 def test_hysac_sums_over_points_not_means():
-    """Doubling the points with copies keeps the value (a mean would too); adding a zero-probability
-    point changes nothing, while a mean over points would shrink the loss."""
+    """Adding a zero-probability point changes nothing: the loss is the pi-weighted sum over the
+    points (a mean over the points' weighted terms, .mean(-1), would divide by 3 instead of 2)."""
     logits = torch.tensor([[0.0, 1.0, -1e9]])
     q = torch.tensor([[-1.0, -2.0, -5.0]])
     lp = torch.tensor([[0.3, 0.1, 0.0]])
@@ -349,6 +349,36 @@ def test_trains_saves_resumes_reloads_and_evaluates(name, tmp_path, monkeypatch)
     monkeypatch.chdir(tmp_path)
     full, _ = train_resume_reload(agent, name, tmp_path, checkpoint_every=160, total_timesteps=240)
     assert any("actor_loss" in r for r in full["losses"])
+
+
+@pytest.mark.parametrize("name", ["hacman", "hysac"])
+def test_a_killed_two_worker_run_resumes_in_a_fresh_process(name, tmp_path, monkeypatch):
+    """2 workers (an async vector env) and a buffer that wraps (48 transitions for 200 steps): a run
+    resumed from its checkpoint in another interpreter continues with the uninterrupted run's
+    losses, so the workers' observation ids, the ring and every generator are in the checkpoint."""
+    import json
+    import shutil
+    import subprocess
+    import sys
+
+    agent = load_agent(name)
+    monkeypatch.chdir(tmp_path)
+    kw = dict(num_envs=2, buffer_size=48, total_timesteps=200, learning_starts=40, utd=0.25, checkpoint_every=120)
+    full = agent.train(small_args(agent, **kw))
+    checkpoint = tmp_path / "checkpoint_120.pt"
+    shutil.copy(Path(full["run_dir"]) / "checkpoint.pt", checkpoint)
+    at = torch.load(checkpoint, weights_only=False)["num_updates"]
+    after = [r for r in full["losses"] if r["update"] > at]
+    code = (
+        "import json, sys; sys.path.insert(0, %r)\n"
+        "from conftest import load_agent, small_args\n"
+        "agent = load_agent(%r)\n"
+        "out = agent.train(small_args(agent, resume=%r, **%r))\n"
+        "print(json.dumps(out['losses']))\n"
+    ) % (str(Path(__file__).parent), name, str(checkpoint), kw)
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, cwd=tmp_path)
+    resumed = json.loads(out.stdout.strip().splitlines()[-1])
+    assert len(after) >= 5 and resumed == json.loads(json.dumps(after))
 
 
 @pytest.mark.parametrize("name", ["hacman", "hysac"])

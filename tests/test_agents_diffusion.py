@@ -294,7 +294,7 @@ def test_two_step_consistency_sampler_renoises_with_sqrt_tau2_minus_sigma_min2()
 
 # ----------------------------------------------------------------------------------- the actor losses
 @pytest.mark.parametrize("name", NAMES)
-def test_actor_loss_reaches_every_step_of_the_chain(name):
+def test_a_function_of_the_motion_reaches_every_step_of_the_chain(name):
     """Gradients flow through the whole chain: a function of the final motion (a stand-in for -Q)
     reaches every step's network input (the step embedding, one per step) and the backbone."""
     agent = load_agent(name)

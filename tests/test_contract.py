@@ -161,6 +161,17 @@ def _reference_episode(seed: int, steps: int, actions: list[dict], corrupt_at: i
     return out
 
 
+def _step_after_reset(seed: int, steps: int, actions: list[dict]):
+    """The first step of the second episode: reset(seed), ``steps`` actions, reset(), actions[steps]."""
+    env = _make(steps)
+    env.reset(seed=seed)
+    for a in actions[:steps]:
+        if any(env.step(a)[2:4]):
+            break
+    env.reset()
+    return env.step(actions[steps])
+
+
 def _batched(actions: list[dict], k: int) -> dict:
     return {"location": np.full(2, actions[k]["location"]), "motion": np.stack([actions[k]["motion"]] * 2)}
 
@@ -198,8 +209,10 @@ def test_async_vector_env_boundaries(mode):
                 # the reset step: the action was ignored; this transition must be skipped
                 assert rewards[i] == 0.0 and not terminated[i] and not truncated[i]
                 assert _same_obs(got, ref[-1])
-            else:
-                assert rewards[i] != 0.0  # a real step of the new episode
+            else:  # a real step of the new episode: the one a fresh env makes after reset()
+                next_obs, next_reward, next_terminated, next_truncated, _ = _step_after_reset(100 + i, steps, actions)
+                assert rewards[i] == next_reward != 0.0 and _same_obs(got, next_obs)
+                assert (terminated[i], truncated[i]) == (next_terminated, next_truncated)
     finally:
         envs.close()
 

@@ -4,6 +4,7 @@ in one process, across environment instances and across processes."""
 from __future__ import annotations
 
 import hashlib
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -92,15 +93,24 @@ def test_reset_with_a_seed_after_any_history_reproduces_the_episode(reference_di
     assert digest(record(env)) == reference_digest
 
 
-def test_episodes_are_identical_across_processes(reference_digest):
+NOISY = {"goal": "6d", "depth_noise": {"depth_std": 0.002, "dropout": 0.1}, "include_normals": True}
+
+
+@pytest.mark.parametrize("kwargs", [{"goal": "6d"}, NOISY], ids=["clean", "noisy_with_normals"])
+def test_episodes_are_identical_across_processes(kwargs):
+    """Fresh interpreters with different hash seeds (set iteration order, str hashes) give this
+    process's episode, also with depth noise and normals in the observation."""
+    here = digest(record(PoseAlign6DEnv(**kwargs)))
     code = (
         "import sys; sys.path.insert(0, %r)\n"
         "from test_determinism import record, digest\n"
         "from nonprehensile_gym.env import PoseAlign6DEnv\n"
-        "print(digest(record(PoseAlign6DEnv(goal='6d'))))\n"
-    ) % str(REPO / "tests")
-    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, cwd=REPO)
-    assert out.stdout.strip().splitlines()[-1] == reference_digest
+        "print(digest(record(PoseAlign6DEnv(**%r))))\n"
+    ) % (str(REPO / "tests"), kwargs)
+    for hash_seed in ("1", "2"):
+        env = dict(os.environ, PYTHONHASHSEED=hash_seed)
+        out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True, cwd=REPO, env=env)
+        assert out.stdout.strip().splitlines()[-1] == here
 
 
 def test_different_seeds_give_different_episodes(reference_digest):

@@ -73,14 +73,22 @@ def test_import_runs_coacd_when_hulls_are_not_used(housekeep_source, tmp_path):
     _assert_rests(asset)
 
 
-def test_import_rejects_unknown_objects_and_bad_manifests(housekeep_source, tmp_path):
+def test_import_rejects_unknown_objects(housekeep_source, tmp_path):
     with pytest.raises(ValueError, match="valid"):
         import_set(housekeep_source, tmp_path / "x", names=["no_such_object"], progress=False)
-    bad = tmp_path / "bad"
-    bad.mkdir()
-    (bad / "manifest.json").write_text(json.dumps([{"name": "a", "category": "cup", "split": "test"}]))
-    with pytest.raises(ValueError, match="unseen_instance"):
-        read_manifest(bad)
+
+
+def test_bad_manifests_are_refused_naming_the_problem(tmp_path):
+    """Needs no source set: a manifest with a bad split, one with a missing field, and none."""
+    for name, entry, message in [
+        ("split", {"name": "a", "category": "cup", "split": "test"}, "unseen_instance"),
+        ("field", {"name": "a", "split": "train"}, "lacks"),
+    ]:
+        bad = tmp_path / name
+        bad.mkdir()
+        (bad / "manifest.json").write_text(json.dumps([entry]))
+        with pytest.raises(ValueError, match=message):
+            read_manifest(bad)
     with pytest.raises(FileNotFoundError, match="manifest.json"):
         read_manifest(tmp_path)
 
