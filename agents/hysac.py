@@ -804,7 +804,9 @@ def print_eval_table(results: dict, header: str = ""):
 def soft_target(
     reward, terminated, next_logits, min_qf_next, next_motion_log_prob, alpha_loc, alpha_m, gamma: float
 ) -> torch.Tensor:
-    """HySAC's critic target, (B,): reward, terminated (B,); at s', next_logits (B, N) of pi_loc,
+    """HySAC's critic target (the paper's y_t, section 2.2, with one temperature per entropy term
+    where the paper writes one alpha for their sum, as REFERENCE.md's two auto-tuned temperatures),
+    (B,): reward, terminated (B,); at s', next_logits (B, N) of pi_loc,
     min_qf_next (B, N) = min(Q1', Q2')(s', i, a'_i) and next_motion_log_prob (B, N) = log pi_m(a'_i | s', i)
     with a'_i ~ pi_m(. | s', i) at EVERY point. The soft value, in closed form over the locations:
     V(s') = sum_i pi_loc(i|s') [Q'_i - alpha_loc log pi_loc(i|s') - alpha_m log pi_m(a'_i|s', i)];
@@ -816,7 +818,8 @@ def soft_target(
 
 
 def hysac_actor_loss(logits, min_qf_pi, motion_log_prob, alpha_loc, alpha_m):
-    """HySAC's actor loss (the paper's J_i summed over the points with the location probabilities):
+    """HySAC's actor loss (the paper's J_i, section 2.2, summed over the points with the location
+    probabilities; the paper's alpha log pi_i split as alpha_loc log pi_loc + alpha_m log pi_m):
     J = mean_batch sum_i pi_loc(i|s) [alpha_loc log pi_loc(i|s) + alpha_m log pi_m(a_i|s, i) - Q(s, i, a_i)],
     logits, min_qf_pi, motion_log_prob (B, N) with a_i reparameterised. The location probabilities
     and the motions both receive gradients. Returns loss, log pi_loc (B, N)."""

@@ -27,6 +27,7 @@ import nonprehensile_gym  # noqa: F401
 
 hacman, hysac = load_agent("hacman"), load_agent("hysac")
 HYBRID_AGENTS = ["hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3"]
+TD3_AGENTS, SAC_AGENTS = ["hacman", "hybrid_diff_td3", "hybrid_con_td3"], ["hysac", "diff_hysac", "con_hysac"]
 N = AGENT_TEST_POINTS  # the test setting of conftest.small_args
 
 
@@ -164,7 +165,9 @@ def test_temperature_losses_move_each_temperature_the_right_way(entropy_low):
     assert sign * (log_alpha_m.item() - math.log(0.1)) > 0
 
 
-def test_hacman_target_equals_its_formula_on_a_hand_built_example():
+@pytest.mark.parametrize("name", TD3_AGENTS)
+def test_hacman_target_equals_its_formula_on_a_hand_built_example(name):
+    hacman = load_agent(name)  # the TD3 baselines carry their own copies of the target and the loss
     # sample 0: Q' = (-1, -2), T = 0.1: softmax(-10, -20) = (1 / (1 + e^-10), e^-10 / (1 + e^-10))
     #   V = -(1 + 2 e^-10) / (1 + e^-10) = -1.0000454; y = -0.2 + 0.99 V = -1.1900449
     # sample 1: terminated: y = r = -0.1; sample 2: Q' = -30 everywhere: y = -0.1 - 29.7 -> clamped to -20
@@ -193,6 +196,118 @@ def test_hacman_target_equals_its_formula_on_a_hand_built_example():
     a = torch.rand(64, 8, 3) * 2 - 1
     smoothed = hacman.smoothed_target_motion(a, 0.2, 0.5)
     assert smoothed.abs().max() <= 1.0 and (smoothed - a).abs().max() <= 0.5 + 1e-6
+    # ... and the noise is there, N(0, 0.2^2) clipped at 2.5 sigma (away from the box: std 0.197)
+    torch.manual_seed(0)
+    noise = hacman.smoothed_target_motion(torch.zeros(64, 64, 3), 0.2, 0.5)
+    assert abs(noise.mean().item()) < 0.01 and 0.19 < noise.std().item() < 0.205
+
+
+@pytest.mark.parametrize("name", TD3_AGENTS)
+def test_location_rule_is_softmax_q_over_t_with_epsilon_uniform(name):
+    """Training: location ~ 0.9 softmax(Q1 / 0.1) + 0.1 uniform (HACMan's rule, on the critic map of
+    the actor's motions), with the motion of the chosen point; evaluation (rng None): argmax Q1."""
+    agent = load_agent(name)
+    args = dataclasses.replace(agent.Args(), net="tiny", num_points=N, bf16=False)
+    B, q1 = 20_000, torch.linspace(0.0, -0.5, N)
+    codes = torch.arange(N, dtype=torch.float32)[None, :, None].expand(B, N, 3) / N  # motion i / N at point i
+
+    class Critic:  # the critic map Q1(s, i, a_i) = q1[i], whatever the state
+        def backbone(self, points, flow, geo):
+            return None
+
+        def q1_map(self, feature, motion):
+            assert torch.equal(motion, codes)  # the critic map is evaluated on the actor's motions
+            return q1.expand(len(motion), N)
+
+    def actor(points, flow, geo, **kwargs):
+        return codes
+
+    points = torch.rand(B, 2 * N, 3) * 0.3
+    torch.manual_seed(0)
+    location, motion = agent.act(actor, Critic(), points, torch.zeros_like(points), args, np.random.default_rng(0))
+    expected = 0.9 * torch.softmax(q1 / 0.1, 0) + 0.1 / N
+    frequency = torch.from_numpy(np.bincount(location, minlength=N) / B)
+    torch.testing.assert_close(frequency, expected.double(), rtol=0, atol=0.012)
+    # the uniform tenth, where the softmax alone puts little (0.08 of the mass on the lower-Q half)
+    tail = frequency[N // 2 :].sum().item()
+    assert tail == pytest.approx(expected[N // 2 :].sum().item(), abs=0.01) and tail > 0.1
+    np.testing.assert_array_equal(motion, np.repeat(location[:, None] / N, 3, 1).astype(np.float32))
+    location, _ = agent.act(actor, Critic(), points[:8], torch.zeros_like(points[:8]), args, None)
+    assert np.all(location == 0)
+
+
+@pytest.mark.parametrize("name", SAC_AGENTS)
+def test_temperature_losses_equal_hand_computed_values(name):
+    """CleanRL's form, on alpha (not log alpha): loss = mean_b -alpha (-H_b + target), here with
+    pi_loc = (1/4, 3/4) and (1/2, 1/2), log pi_m = (0.5, -0.5) and (1, 0), alpha 0.1 and 0.2."""
+    agent = load_agent(name)
+    log_pi = torch.log(torch.tensor([[0.25, 0.75], [0.5, 0.5]]))
+    motion_log_prob = torch.tensor([[0.5, -0.5], [1.0, 0.0]])
+    log_alpha_loc = torch.tensor(math.log(0.1), requires_grad=True)
+    log_alpha_m = torch.tensor(math.log(0.2), requires_grad=True)
+    loss_loc, loss_m = agent.temperature_losses(log_alpha_loc, log_alpha_m, log_pi, motion_log_prob, 0.3, -3.0)
+    neg_h = [0.25 * math.log(0.25) + 0.75 * math.log(0.75), math.log(0.5)]  # sum_i pi_i log pi_i
+    m = [0.25 * 0.5 - 0.75 * 0.5, 0.5 * 1.0]  # sum_i pi_i log pi_m(a_i)
+    expected_loc = sum(-0.1 * (x + 0.3) for x in neg_h) / 2
+    expected_m = sum(-0.2 * (x - 3.0) for x in m) / 2
+    torch.testing.assert_close(loss_loc, torch.tensor(expected_loc))
+    torch.testing.assert_close(loss_m, torch.tensor(expected_m))
+    (loss_loc + loss_m).backward()  # d/d log alpha of -alpha x is -alpha x: the loss itself
+    torch.testing.assert_close(log_alpha_loc.grad, torch.tensor(expected_loc))
+    torch.testing.assert_close(log_alpha_m.grad, torch.tensor(expected_m))
+
+
+@pytest.mark.parametrize("name", SAC_AGENTS)
+def test_the_update_differentiates_the_motion_entropy(name, tmp_path, monkeypatch):
+    """Inside train(): the actor loss receives a motion log-likelihood still attached to the actor's
+    graph (the pitfall: a detached or fixed-std log-prob gives the entropy term no gradient), as
+    are the location logits and the Q of the sampled motions."""
+    agent = load_agent(name)
+    monkeypatch.chdir(tmp_path)
+    calls, original = [], agent.hysac_actor_loss
+
+    def checked(logits, min_qf_pi, motion_log_prob, alpha_loc, alpha_m):
+        calls.append((logits.requires_grad, min_qf_pi.requires_grad, motion_log_prob.requires_grad))
+        return original(logits, min_qf_pi, motion_log_prob, alpha_loc, alpha_m)
+
+    monkeypatch.setattr(agent, "hysac_actor_loss", checked)
+    agent.train(small_args(agent, total_timesteps=90, learning_starts=60, utd=0.25))
+    assert len(calls) >= 5 and all(all(c) for c in calls)
+
+
+@pytest.mark.parametrize("name", HYBRID_AGENTS)
+def test_defaults_are_the_references(name):
+    """REFERENCE.md sections 1 and 3 as each agent's defaults (the paper setting)."""
+    agent = load_agent(name)
+    args = agent.Args()
+    assert (args.policy_lr, args.q_lr, args.batch_size, args.gamma, args.tau) == (1e-4, 1e-4, 64, 0.99, 0.005)
+    assert (args.buffer_size, args.utd, args.learning_starts) == (1_000_000, 2.0, 10_000)
+    if name in TD3_AGENTS:
+        td3 = (args.policy_frequency, args.target_network_frequency, args.temperature, args.location_epsilon)
+        assert td3 == (4, 4, 0.1, 0.1) and (args.policy_noise, args.noise_clip) == (0.2, 0.5)
+    else:
+        assert (args.target_entropy_m, args.target_entropy_loc_scale, args.autotune) == (-3.0, 0.4, True)
+    if name != "hacman" and name != "hysac":  # the chains
+        assert args.actor_grad_clip == 1.0
+        assert getattr(args, "diffusion_steps", None) == 5 or getattr(args, "consistency_steps", None) == 2
+    if name in ("diff_hysac", "con_hysac"):
+        assert args.min_std == 0.05
+    envs = agent.make_vector_env(small_args(agent), "defaults")
+    assert envs.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP  # the loop's boundary rule
+    envs.close()
+
+
+def test_hysac_log_std_is_bounded_to_cleanrls_range():
+    """log-std in [-5, 2] (CleanRL's soft bound), reached at the extremes of the raw output."""
+    actor = hysac.Actor("tiny", N)
+    points = torch.rand(2, 2 * N, 3) * 0.3
+    for raw, bound in ((1e4, hysac.LOG_STD_MAX), (-1e4, hysac.LOG_STD_MIN)):
+        with torch.no_grad():
+            actor.motion.out.bias[3:] = raw
+            actor.motion.out.weight[3:] = 0.0
+            _, _, log_std = actor(points, torch.zeros_like(points))
+        assert torch.all(log_std == bound)
+    assert (hysac.LOG_STD_MIN, hysac.LOG_STD_MAX) == (-5, 2)
 
 
 # ----------------------------------------------------------------------------------- the boundary rule
