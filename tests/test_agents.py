@@ -297,6 +297,26 @@ def test_defaults_are_the_references(name):
     envs.close()
 
 
+@pytest.mark.parametrize("name", HYBRID_AGENTS)
+def test_backbones_are_hacmans_and_separate(name):
+    """PointNet++ as HACMan's (SA radii 0.2 / 0.4, sampling ratios 0.2 / 0.25, 3-NN interpolation),
+    positions normalised per sample (centred, max |coordinate| 1) with the flow in the same units and
+    the object mask from the row order; the actor's and the critic's backbones share no weight."""
+    agent = load_agent(name)
+    assert (agent.SA_RADII, agent.SA_RATIOS, agent.KNN) == ((0.2, 0.4), (0.2, 0.25), 3)
+    torch.manual_seed(0)
+    points = torch.rand(3, 2 * N, 3) * torch.tensor([[[0.4]], [[0.2]], [[0.1]]]) + torch.tensor([0.4, -0.1, 0.06])
+    flow = torch.randn(3, 2 * N, 3) * 0.05
+    pos, x = agent.normalise(points, flow, N)
+    torch.testing.assert_close(pos.mean(1), torch.zeros(3, 3), rtol=0, atol=1e-6)
+    torch.testing.assert_close(pos.abs().amax(dim=(1, 2)), torch.ones(3))
+    scale = (points - points.mean(1, keepdim=True)).abs().amax(dim=(1, 2), keepdim=True)
+    torch.testing.assert_close(x[..., 1:], flow / scale)
+    assert torch.all(x[:, :N, 0] == 1) and torch.all(x[:, N:, 0] == 0)
+    actor, critic = agent.Actor("small", N), agent.TwinCritic("small", N)
+    assert not {id(q) for q in actor.parameters()} & {id(q) for q in critic.parameters()}
+
+
 def test_hysac_log_std_is_bounded_to_cleanrls_range():
     """log-std in [-5, 2] (CleanRL's soft bound), reached at the extremes of the raw output."""
     actor = hysac.Actor("tiny", N)

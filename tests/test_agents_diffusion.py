@@ -138,6 +138,70 @@ def test_chain_step_mean_is_ddpms_posterior_mean():
     assert checked > 500
 
 
+def test_td3_chain_step_is_ddpms_posterior_mean():
+    """HybridDiff-TD3's deterministic step is DDPM's posterior mean (Eq. 11 where a0_hat is not
+    clipped), and at k = 1 the predicted clean action itself, unclipped (coef_x0_1 = 1, coef_xk_1 = 0)."""
+    torch.manual_seed(0)
+    m = diff_td3.Actor("tiny", N).motion
+    s = diff_td3.vp_schedule(5)
+    alphas = s["alpha_bars"] / torch.cat([torch.ones(1), s["alpha_bars"][:-1]])
+    cond = m.cond(torch.randn(256, F_DIM))
+    checked = 0
+    with torch.no_grad():
+        for k in range(1, 6):
+            x = torch.randn(256, 3) * (3.0 if k == 1 else 0.3)  # at k = 1 past the clip too
+            emb = m.time_mlp(torch.full((1,), float(k)))
+            eps = m.out(m.mid(cond + m.inp_x(x) + m.inp_t(emb)))  # the noise predictor, spelled out
+            i = k - 1
+            x0 = (x - (1 - s["alpha_bars"][i]).sqrt() * eps) / s["alpha_bars"][i].sqrt()
+            step = m.step(x, k, cond)
+            if k == 1:
+                torch.testing.assert_close(step, x0, rtol=1e-5, atol=1e-5)
+                assert x0.abs().max() > diff_td3.X0_CLIP  # so the missing clip was exercised
+                continue
+            unclipped = x0.abs() < diff_td3.X0_CLIP
+            eq11 = (x - (1 - alphas[i]) / (1 - s["alpha_bars"][i]).sqrt() * eps) / alphas[i].sqrt()
+            torch.testing.assert_close(step[unclipped], eq11[unclipped], rtol=1e-4, atol=1e-5)
+            checked += int(unclipped.sum())
+    assert checked > 500
+
+
+def test_td3_consistency_sampler_renoises_with_sqrt_tau2_minus_sigma_min2():
+    """HybridCon-TD3's two steps: f(80 z, 80), then f(clip(a, +-X0_CLIP) + sqrt(tau^2 - sigma_min^2) z', tau)."""
+    torch.manual_seed(0)
+    m = con_td3.Actor("tiny", N, 2).motion
+    calls, original = [], m.consistency_map
+
+    def recorded(x, sigma, cond):
+        out = original(x, sigma, cond)
+        calls.append((x, sigma, out))
+        return out
+
+    m.consistency_map = recorded
+    with torch.no_grad():
+        m.chain(torch.randn(20000, F_DIM))
+    (x1, s1, a1), (x2, s2, _) = calls
+    tau = con_td3.karras_sigmas(2)[1]
+    assert (s1, s2) == (80.0, tau) and x1.std().item() == pytest.approx(80.0, rel=0.02)
+    noise = x2 - a1.clamp(-con_td3.X0_CLIP, con_td3.X0_CLIP)
+    assert noise.std().item() == pytest.approx(math.sqrt(tau**2 - 0.002**2), rel=0.02)
+    assert abs(noise.mean().item()) < 0.02
+
+
+@pytest.mark.parametrize("kind", ["diffusion", "consistency"])
+def test_the_learned_std_depends_on_the_state(kind):
+    """The per-step std is state-conditioned (the point's feature enters its network), not one
+    learned scalar: at the same step input and level, two features give two stds."""
+    m = diffusion(K=5) if kind == "diffusion" else consistency(steps=2)
+    level = 3 if kind == "diffusion" else m.sigmas[-1]
+    x = torch.randn(256, 3).clamp(-2, 2)
+    with torch.no_grad():
+        _, std_a = m.step_distribution(x, level, m.cond(torch.randn(256, F_DIM)))
+        _, std_b = m.step_distribution(x, level, m.cond(torch.randn(256, F_DIM)))
+        _, std_c = m.step_distribution(x, level, m.cond(torch.zeros(256, F_DIM)))
+    assert (std_a - std_b).abs().mean() > 1e-3 and (std_a - std_c).abs().mean() > 1e-3
+
+
 # ----------------------------------------------------------------------------------- the chain log-likelihood
 @pytest.mark.parametrize("kind", ["diffusion", "consistency"])
 def test_chain_log_prob_is_the_sum_of_the_steps_gaussians_plus_the_tanh_correction(kind):
