@@ -161,8 +161,14 @@ def test_every_std_that_enters_a_log_prob_is_floored():
     # the Gaussian switch: CleanRL's log-std bound [-5, 2]
     g = diffsac.GaussianActor(OBS, ACT, SCALE, BIAS, 16)
     with torch.no_grad():
-        g.fc_logstd.bias.fill_(-1e4)
-    assert g(obs)[1].min() >= -5.0
+        g.fc_logstd.weight.zero_(), g.fc_logstd.bias.fill_(-1e4)
+    assert torch.all(g(obs)[1] == -5.0)
+    with torch.no_grad():
+        g.fc_logstd.bias.fill_(1e4)
+    assert torch.all(g(obs)[1] == 2.0)
+    # the agent builds the learned-std chain (the fixed one is the tests' ablation only)
+    built = diffsac.make_actor(diffsac.Args(policy="diffusion"), OBS, ACT, SCALE, BIAS)
+    assert isinstance(built, diffsac.DiffusionActor) and built.learn_std
 
 
 def test_the_target_entropy_is_reachable_above_the_std_floor():

@@ -251,6 +251,29 @@ def test_chain_log_prob_is_the_sum_of_the_steps_gaussians_plus_the_tanh_correcti
     torch.testing.assert_close(per_step, log_prob / steps)
 
 
+@pytest.mark.parametrize("kind", ["diffusion", "consistency"])
+def test_the_final_action_is_squashed_never_clamped(kind):
+    """With the last mean pinned at the x0 clip (+3, tanh 0.995), half the samples lie beyond it:
+    the final pre-tanh sample is kept as drawn (tanh bounds the motion) and its log-density is the
+    Gaussian's at that unclamped point, with the tanh Jacobian."""
+    m = diffusion(K=5) if kind == "diffusion" else consistency(steps=2)
+    with torch.no_grad():  # eps_theta -> -inf (diffusion: x0_hat -> +inf) or F_theta -> +inf: clipped to +3
+        m.out.weight[:3] = 0.0
+        m.out.bias[:3] = -1e4 if kind == "diffusion" else 1e4
+    torch.manual_seed(3)
+    motion, log_prob, trace = m.chain(torch.randn(4000, F_DIM), trace=True)
+    mean, std, z = trace["mean"][-1], trace["std"][-1], trace["z"][-1]
+    pre = mean + std * z
+    torch.testing.assert_close(mean, torch.full_like(mean, 3.0))
+    assert (pre > 3.0).float().mean() > 0.4 and (motion > math.tanh(3.0)).float().mean() > 0.4
+    torch.testing.assert_close(motion, torch.tanh(pre))
+    earlier = sum(D.Normal(mu, sd).log_prob(x).sum(-1) for mu, sd, x in
+                  zip(trace["mean"][:-1], trace["std"][:-1], trace["x"][1:] if kind == "diffusion" else
+                      [a + b * c for a, b, c in zip(trace["mean"], trace["std"], trace["z"])][:-1]))  # fmt: skip
+    last = D.Normal(mean, std).log_prob(pre).sum(-1) - torch.log(1 - torch.tanh(pre) ** 2 + 1e-6).sum(-1)
+    torch.testing.assert_close(log_prob, earlier + last, rtol=1e-4, atol=5e-4)
+
+
 def test_one_step_consistency_log_prob_is_a_tanh_gaussians():
     """With one step, Con-HySAC's motion policy is a tanh-Gaussian around f_theta(80 z, 80): its
     log-prob equals HySAC's tanh_gaussian_log_prob (with the same Jacobian convention)."""
@@ -354,6 +377,29 @@ def test_two_step_consistency_sampler_renoises_with_sqrt_tau2_minus_sigma_min2()
     noise = trace["x"][1] - first
     assert noise.std().item() == pytest.approx(math.sqrt(tau**2 - 0.002**2), rel=0.02)
     assert trace["x"][0].std().item() == pytest.approx(80.0, rel=0.02)  # x = sigma_max z at the start
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_the_actor_gradient_is_clipped_at_norm_one(name, tmp_path, monkeypatch):
+    """Inside train(): every actor update clips the gradient norm of the actor's parameters to
+    --actor-grad-clip (1.0, REFERENCE.md: 1-2 for a chain) before the optimiser's step."""
+    agent = load_agent(name)
+    monkeypatch.chdir(tmp_path)
+    calls, original = [], torch.nn.utils.clip_grad_norm_
+
+    def recorded(parameters, max_norm, *args, **kwargs):
+        parameters = list(parameters)
+        norm = original(parameters, max_norm, *args, **kwargs)
+        after = torch.linalg.vector_norm(torch.stack([q.grad.norm() for q in parameters if q.grad is not None]))
+        calls.append((max_norm, len(parameters), float(norm), float(after)))
+        return norm
+
+    monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", recorded)
+    args = small_args(agent, total_timesteps=90, learning_starts=60, utd=0.25, policy_frequency=1)
+    agent.train(args)
+    n_actor = len(list(agent.Actor("tiny", N).parameters()))
+    assert len(calls) >= 5 and all(c[0] == 1.0 and c[1] == n_actor for c in calls)
+    assert all(c[3] <= 1.0 + 1e-4 for c in calls)  # clipped where it exceeded 1
 
 
 # ----------------------------------------------------------------------------------- the actor losses
