@@ -264,6 +264,22 @@ def test_buffer_skips_the_reset_step_and_stores_termination_but_not_truncation()
     assert np.all(rb.terminations[: len(rb)][~at_end] == 0)
 
 
+@pytest.mark.parametrize("policy", ["diffusion", "gaussian"])
+def test_temperature_loss_is_cleanrls_on_alpha_with_target_minus_a(policy, tmp_path, monkeypatch):
+    """Inside train(): alpha_loss = -alpha (log pi + target) with alpha itself (not log alpha) at its
+    value before the step and the target -|A| (-1 on InvertedPendulum), log pi the estimator whose
+    negative mean the run logs as entropy."""
+    monkeypatch.chdir(tmp_path)
+    records = diffsac.train(small_args(policy=policy, total_timesteps=160, policy_frequency=1))["losses"]
+    actor = [r for r in records if "alpha_loss" in r]
+    assert len(actor) >= 30
+    for before, now in zip(actor, actor[1:]):
+        expected = -before["alpha"] * (-now["entropy"] - 1.0)
+        # float32: log pi + target cancels to ~0.5 % of log pi, so ~1e-5 relative rounding is expected
+        assert now["alpha_loss"] == pytest.approx(expected, rel=1e-3, abs=1e-7)
+    assert len({r["alpha"] for r in actor}) > 10  # the temperature is tuned
+
+
 # ----------------------------------------------------------------------------------- end to end
 @pytest.mark.parametrize("policy", ["diffusion", "gaussian"])
 def test_trains_saves_resumes_reloads_and_evaluates(policy, tmp_path, monkeypatch):
