@@ -107,7 +107,7 @@ def bench_single(label: str, steps: int, seed: int, timers: Timers, **kwargs) ->
         "mj_share": mj_time / step_time,
         "obs_share": obs_time / step_time,
         "rest_share": rest / step_time,
-        "ratio_to_raw_physics": step_time / mj_time,
+        "ratio_to_raw_physics": step_time / mj_time if mj_time > 0 else float("nan"),  # no valid poke: no physics
         "raw_physics_ms": 1000 * mj_time / done_steps,
         "obs_ms": 1000 * obs_time / done_steps,
         "physics_steps_per_step": physics_steps / done_steps,

@@ -201,8 +201,9 @@ def source_digest() -> str:
     import nonprehensile_gym
 
     h = hashlib.sha256()
-    for path in sorted(Path(nonprehensile_gym.__file__).parent.rglob("*.py")):
-        h.update(path.relative_to(REPO).as_posix().encode() + path.read_bytes())
+    package = Path(nonprehensile_gym.__file__).parent
+    for path in sorted(package.rglob("*.py")):  # names relative to the package's parent: installed or not
+        h.update(path.relative_to(package.parent).as_posix().encode() + path.read_bytes())
     return h.hexdigest()[:12]
 
 

@@ -208,7 +208,7 @@ def test_location_rule_is_softmax_q_over_t_with_epsilon_uniform(name):
     the actor's motions), with the motion of the chosen point; evaluation (rng None): argmax Q1."""
     agent = load_agent(name)
     args = dataclasses.replace(agent.Args(), net="tiny", num_points=N, bf16=False)
-    B, q1 = 20_000, torch.linspace(0.0, -0.5, N)
+    B, q1 = 20_000, torch.linspace(0.0, -0.5, N).roll(5)  # the best point is point 5
     codes = torch.arange(N, dtype=torch.float32)[None, :, None].expand(B, N, 3) / N  # motion i / N at point i
 
     class Critic:  # the critic map Q1(s, i, a_i) = q1[i], whatever the state
@@ -216,11 +216,11 @@ def test_location_rule_is_softmax_q_over_t_with_epsilon_uniform(name):
             return None
 
         def q1_map(self, feature, motion):
-            assert torch.equal(motion, codes)  # the critic map is evaluated on the actor's motions
+            assert torch.equal(motion, codes[: len(motion)])  # the critic map of the actor's motions
             return q1.expand(len(motion), N)
 
     def actor(points, flow, geo, **kwargs):
-        return codes
+        return codes[: len(points)]
 
     points = torch.rand(B, 2 * N, 3) * 0.3
     torch.manual_seed(0)
@@ -228,12 +228,13 @@ def test_location_rule_is_softmax_q_over_t_with_epsilon_uniform(name):
     expected = 0.9 * torch.softmax(q1 / 0.1, 0) + 0.1 / N
     frequency = torch.from_numpy(np.bincount(location, minlength=N) / B)
     torch.testing.assert_close(frequency, expected.double(), rtol=0, atol=0.012)
-    # the uniform tenth, where the softmax alone puts little (0.08 of the mass on the lower-Q half)
-    tail = frequency[N // 2 :].sum().item()
-    assert tail == pytest.approx(expected[N // 2 :].sum().item(), abs=0.01) and tail > 0.1
+    # the uniform tenth, where the softmax alone puts little: on the 32 lowest-Q points
+    low = q1.argsort()[: N // 2]
+    assert frequency[low].sum().item() == pytest.approx(expected[low].sum().item(), abs=0.01)
+    assert frequency[low].sum().item() > torch.softmax(q1 / 0.1, 0)[low].sum().item() + 0.02  # 0.116 vs 0.073
     np.testing.assert_array_equal(motion, np.repeat(location[:, None] / N, 3, 1).astype(np.float32))
-    location, _ = agent.act(actor, Critic(), points[:8], torch.zeros_like(points[:8]), args, None)
-    assert np.all(location == 0)
+    location, motion = agent.act(actor, Critic(), points[:8], torch.zeros_like(points[:8]), args, None)
+    assert np.all(location == 5) and np.all(motion == np.float32(5 / N))
 
 
 @pytest.mark.parametrize("name", SAC_AGENTS)
@@ -259,20 +260,30 @@ def test_temperature_losses_equal_hand_computed_values(name):
 
 @pytest.mark.parametrize("name", SAC_AGENTS)
 def test_the_update_differentiates_the_motion_entropy(name, tmp_path, monkeypatch):
-    """Inside train(): the actor loss receives a motion log-likelihood still attached to the actor's
-    graph (the pitfall: a detached or fixed-std log-prob gives the entropy term no gradient), as
-    are the location logits and the Q of the sampled motions."""
+    """Inside train(): the actor loss's motion log-likelihood has a gradient through the policy's
+    LEARNED std (the pitfall: a detached or fixed-std log-prob gives the entropy term none), and the
+    Q of the sampled motions one through their means; the location logits are the actor's."""
     agent = load_agent(name)
     monkeypatch.chdir(tmp_path)
-    calls, original = [], agent.hysac_actor_loss
+    actors, calls, original = [], [], agent.hysac_actor_loss
+
+    class Recorded(agent.Actor):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            actors.append(self)
 
     def checked(logits, min_qf_pi, motion_log_prob, alpha_loc, alpha_m):
-        calls.append((logits.requires_grad, min_qf_pi.requires_grad, motion_log_prob.requires_grad))
+        out = actors[0].motion.out.weight  # rows 0-2: the mean (or noise, or consistency output); 3-5: the std
+        d_entropy, d_q = (
+            torch.autograd.grad(y.sum(), out, retain_graph=True)[0] for y in (motion_log_prob, min_qf_pi)
+        )
+        calls.append((logits.requires_grad, float(d_entropy[3:].abs().sum()), float(d_q[:3].abs().sum())))
         return original(logits, min_qf_pi, motion_log_prob, alpha_loc, alpha_m)
 
+    monkeypatch.setattr(agent, "Actor", Recorded)
     monkeypatch.setattr(agent, "hysac_actor_loss", checked)
     agent.train(small_args(agent, total_timesteps=90, learning_starts=60, utd=0.25))
-    assert len(calls) >= 5 and all(all(c) for c in calls)
+    assert len(calls) >= 5 and all(logits and d_std > 0 and d_q > 0 for logits, d_std, d_q in calls)
 
 
 @pytest.mark.parametrize("name", HYBRID_AGENTS)
@@ -487,7 +498,7 @@ def test_trains_saves_resumes_reloads_and_evaluates(name, tmp_path, monkeypatch)
 
 
 @pytest.mark.parametrize("name", ["hacman", "hysac"])
-def test_a_killed_two_worker_run_resumes_in_a_fresh_process(name, tmp_path, monkeypatch):
+def test_a_two_worker_run_resumes_from_its_checkpoint_in_a_fresh_process(name, tmp_path, monkeypatch):
     """2 workers (an async vector env) and a buffer that wraps (48 transitions for 200 steps): a run
     resumed from its checkpoint in another interpreter continues with the uninterrupted run's
     losses, so the workers' observation ids, the ring and every generator are in the checkpoint."""

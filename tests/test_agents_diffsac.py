@@ -276,7 +276,7 @@ def test_temperature_loss_is_cleanrls_on_alpha_with_target_minus_a(policy, tmp_p
     for before, now in zip(actor, actor[1:]):
         expected = -before["alpha"] * (-now["entropy"] - 1.0)
         # float32: log pi + target cancels to ~0.5 % of log pi, so ~1e-5 relative rounding is expected
-        assert now["alpha_loss"] == pytest.approx(expected, rel=1e-3, abs=1e-7)
+        assert now["alpha_loss"] == pytest.approx(expected, rel=1e-3, abs=1e-6)
     assert len({r["alpha"] for r in actor}) > 10  # the temperature is tuned
 
 

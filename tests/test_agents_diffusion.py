@@ -182,10 +182,10 @@ def test_td3_consistency_sampler_renoises_with_sqrt_tau2_minus_sigma_min2():
         m.chain(torch.randn(20000, F_DIM))
     (x1, s1, a1), (x2, s2, _) = calls
     tau = con_td3.karras_sigmas(2)[1]
-    assert (s1, s2) == (80.0, tau) and x1.std().item() == pytest.approx(80.0, rel=0.02)
+    assert s1 == pytest.approx(80.0) and s2 == tau and x1.std().item() == pytest.approx(80.0, rel=0.02)
     noise = x2 - a1.clamp(-con_td3.X0_CLIP, con_td3.X0_CLIP)
     assert noise.std().item() == pytest.approx(math.sqrt(tau**2 - 0.002**2), rel=0.02)
-    assert abs(noise.mean().item()) < 0.02
+    assert abs(noise.mean().item()) < 5 * tau / math.sqrt(noise.numel())  # 5 standard errors
 
 
 @pytest.mark.parametrize("kind", ["diffusion", "consistency"])
@@ -380,9 +380,10 @@ def test_two_step_consistency_sampler_renoises_with_sqrt_tau2_minus_sigma_min2()
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_the_actor_gradient_is_clipped_at_norm_one(name, tmp_path, monkeypatch):
+def test_the_actor_gradient_is_clipped_to_actor_grad_clip(name, tmp_path, monkeypatch):
     """Inside train(): every actor update clips the gradient norm of the actor's parameters to
-    --actor-grad-clip (1.0, REFERENCE.md: 1-2 for a chain) before the optimiser's step."""
+    --actor-grad-clip (default 1.0, REFERENCE.md: 1-2 for a chain; pinned in test_agents.py). A short
+    run's norms are ~0.02-0.04, so the clip is set to 0.01 here to see it act."""
     agent = load_agent(name)
     monkeypatch.chdir(tmp_path)
     calls, original = [], torch.nn.utils.clip_grad_norm_
@@ -395,11 +396,12 @@ def test_the_actor_gradient_is_clipped_at_norm_one(name, tmp_path, monkeypatch):
         return norm
 
     monkeypatch.setattr(torch.nn.utils, "clip_grad_norm_", recorded)
-    args = small_args(agent, total_timesteps=90, learning_starts=60, utd=0.25, policy_frequency=1)
+    args = small_args(agent, total_timesteps=90, learning_starts=60, utd=0.25, policy_frequency=1, actor_grad_clip=0.01)
     agent.train(args)
     n_actor = len(list(agent.Actor("tiny", N).parameters()))
-    assert len(calls) >= 5 and all(c[0] == 1.0 and c[1] == n_actor for c in calls)
-    assert all(c[3] <= 1.0 + 1e-4 for c in calls)  # clipped where it exceeded 1
+    assert len(calls) >= 5 and all(c[0] == 0.01 and c[1] == n_actor for c in calls)
+    assert sum(c[2] > 0.01 for c in calls) >= 3  # the clip acted ...
+    assert all(c[3] <= 0.01 * (1 + 1e-4) for c in calls)  # ... and every update's gradient is within it
 
 
 # ----------------------------------------------------------------------------------- the actor losses

@@ -17,7 +17,7 @@ REPO = Path(__file__).resolve().parents[1]
     ("script", "args", "expected"),
     [
         ("env.py", ["--steps", "2", "--vector-steps", "2"], ["AsyncVectorEnv", "2 worker(s):"]),
-        ("objects.py", ["--sets", "procedural44", "--objects", "1", "--no-coacd"], ["build time / object, s"]),
+        ("objects.py", ["--sets", "procedural44", "--objects", "1"], ["build time / object, s"]),  # ~6 s (CoACD)
         ("primitive.py", ["--pokes", "1", "--objects", "mug_00"], ["| mug | uniform | 1 |", "| **all** |"]),
         ("scripted_baseline.py", ["--episodes", "1", "--tasks", "cube-planar"], ["cube-planar"]),
         ("solvability.py", ["--tasks", "cube-planar", "--cube-episodes", "1", "--k", "4"], ["| **overall** | 1 |"]),
@@ -25,7 +25,8 @@ REPO = Path(__file__).resolve().parents[1]
     ids=lambda v: v if isinstance(v, str) else None,
 )
 def test_benchmark_runs_and_prints_its_table(script, args, expected, tmp_path):
-    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    # the package from this checkout whether installed or not; none of these scripts renders
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
     out = subprocess.run(
         [sys.executable, str(REPO / "benchmarks" / script), *args],
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
