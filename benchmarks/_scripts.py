@@ -110,6 +110,7 @@ def run_key(record: dict) -> tuple[str, int, str]:
     the Xeon's preset)."""
     return record["agent"], record["seed"], record["precision"]
 
+
 def read_ledger(path: Path, env_id: str) -> dict:
     """A committed ledger of one task (``docs/results/<kind>_<env_id>.json``): ``{"env_id": str,
     "runs": [record, ...], ...}``; an empty one where the file does not exist yet.

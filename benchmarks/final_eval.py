@@ -35,7 +35,16 @@ from pathlib import Path
 
 import numpy as np
 from _scripts import HYBRID_AGENTS as AGENTS
-from _scripts import ROOT, in_scratch_folder, load_agent, load_script, read_ledger, run_key, saved_args, write_ledger
+from _scripts import (
+    ROOT,
+    in_scratch_folder,
+    load_agent,
+    load_script,
+    read_ledger,
+    run_key,
+    saved_args,
+    write_ledger,
+)
 
 SPLITS = ("train", "unseen_instance", "unseen_category")
 

@@ -11,6 +11,8 @@ import os
 import sys
 from pathlib import Path
 
+import gymnasium as gym
+import numpy as np
 import pytest
 
 from nonprehensile_gym.objects import available_sets, load_object_set
@@ -62,6 +64,25 @@ def gl_available():
     except Exception as e:  # any backend failure means: no rendering here
         pytest.skip(f"no OpenGL for MuJoCo's renderer (MUJOCO_GL={os.environ.get('MUJOCO_GL')}): {e}")
     return True
+
+
+class CorruptAtStep(gym.Wrapper):
+    """Test double: corrupts the simulation (a NaN object velocity) before step ``k`` of
+    each episode, as a solver blow-up would."""
+
+    def __init__(self, env, k: int):
+        super().__init__(env)
+        self.k, self.t = k, 0
+
+    def reset(self, **kwargs):
+        self.t = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        self.t += 1
+        if self.t == self.k:
+            self.env.unwrapped.task.physics.data.qvel[6] = np.nan
+        return self.env.step(action)
 
 
 # The single-file agents and the benchmarks are scripts, not a package: tests load them by path with

@@ -17,6 +17,7 @@ import torch
 import torch.distributions as D
 from conftest import (
     AGENT_TEST_POINTS,
+    CorruptAtStep,
     assert_same_seed_same_losses,
     load_agent,
     small_args,
@@ -342,21 +343,6 @@ def test_hysac_log_std_is_bounded_to_cleanrls_range():
 
 
 # ----------------------------------------------------------------------------------- the boundary rule
-class DivergeAtStep4(gym.Wrapper):
-    """A real divergence: a NaN object velocity before the 4th step of each episode, as a solver
-    blow-up would leave it; the env itself detects it and reports ``physics_error``."""
-
-    def reset(self, **kwargs):
-        self.t = 0
-        return self.env.reset(**kwargs)
-
-    def step(self, action):
-        self.t += 1
-        if self.t == 4:
-            self.env.unwrapped.task.physics.data.qvel[6] = np.nan
-        return self.env.step(action)
-
-
 @pytest.fixture(scope="module")
 def vector_steps():
     """30 steps of a real vector env (2 workers, NEXT_STEP autoreset, worker 0 diverging at every
@@ -365,7 +351,7 @@ def vector_steps():
     def thunk(diverge):
         def make():
             env = gym.make("PoseAlignCubePlanar-v0", num_points=N, camera_resolution=64)
-            return DivergeAtStep4(env) if diverge else env
+            return CorruptAtStep(env, 4) if diverge else env  # a real divergence: the env reports it
 
         return make
 

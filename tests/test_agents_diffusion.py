@@ -116,23 +116,29 @@ def test_vp_schedule_turns_the_action_into_noise_for_any_k(agent, K):
     assert s["posterior_var"][0].item() < 1e-7  # zero posterior variance at k = 1: hence the floor
 
 
+def ddpm_reference(schedule: dict, x: torch.Tensor, eps: torch.Tensor, k: int):
+    """From a^k = x and eps_theta at step k: DDPM's predicted clean action (Eq. 15, unclipped) and its
+    posterior mean written as Eq. 11, 1/sqrt(alpha_k) (a^k - beta_k / sqrt(1 - alpha_bar_k) eps)."""
+    alpha_bars = schedule["alpha_bars"]
+    alphas = alpha_bars / torch.cat([torch.ones(1), alpha_bars[:-1]])
+    i = k - 1
+    x0 = (x - (1 - alpha_bars[i]).sqrt() * eps) / alpha_bars[i].sqrt()
+    return x0, (x - (1 - alphas[i]) / (1 - alpha_bars[i]).sqrt() * eps) / alphas[i].sqrt()
+
+
 def test_chain_step_mean_is_ddpms_posterior_mean():
     """mu_k = coef_x0 a0_hat + coef_xk a^k (DDPM Eq. 7 with Eq. 15) equals DDPM's Eq. 11,
     1/sqrt(alpha_k) (a^k - beta_k / sqrt(1 - alpha_bar_k) eps), wherever a0_hat is not clipped."""
     m = diffusion(K=5)
     s = diff_hysac.vp_schedule(5)
-    alpha_bars_prev = torch.cat([torch.ones(1), s["alpha_bars"][:-1]])
-    alphas = s["alpha_bars"] / alpha_bars_prev
     cond = m.cond(torch.randn(256, F_DIM))
     checked = 0
     for k in range(1, 6):
         x = torch.randn(256, 3) * 0.3
         eps, _ = m.network(x, k, cond)
         mean, _ = m.step_distribution(x, k, cond)
-        i = k - 1
-        x0 = (x - (1 - s["alpha_bars"][i]).sqrt() * eps) / s["alpha_bars"][i].sqrt()
+        x0, eq11 = ddpm_reference(s, x, eps, k)
         unclipped = x0.abs() < diff_hysac.X0_CLIP
-        eq11 = (x - (1 - alphas[i]) / (1 - s["alpha_bars"][i]).sqrt() * eps) / alphas[i].sqrt()
         torch.testing.assert_close(mean[unclipped], eq11[unclipped], rtol=1e-4, atol=1e-5)
         checked += int(unclipped.sum())
     assert checked > 500
@@ -144,7 +150,6 @@ def test_td3_chain_step_is_ddpms_posterior_mean():
     torch.manual_seed(0)
     m = diff_td3.Actor("tiny", N).motion
     s = diff_td3.vp_schedule(5)
-    alphas = s["alpha_bars"] / torch.cat([torch.ones(1), s["alpha_bars"][:-1]])
     cond = m.cond(torch.randn(256, F_DIM))
     checked = 0
     with torch.no_grad():
@@ -152,15 +157,13 @@ def test_td3_chain_step_is_ddpms_posterior_mean():
             x = torch.randn(256, 3) * (3.0 if k == 1 else 0.3)  # at k = 1 past the clip too
             emb = m.time_mlp(torch.full((1,), float(k)))
             eps = m.out(m.mid(cond + m.inp_x(x) + m.inp_t(emb)))  # the noise predictor, spelled out
-            i = k - 1
-            x0 = (x - (1 - s["alpha_bars"][i]).sqrt() * eps) / s["alpha_bars"][i].sqrt()
+            x0, eq11 = ddpm_reference(s, x, eps, k)
             step = m.step(x, k, cond)
             if k == 1:
                 torch.testing.assert_close(step, x0, rtol=1e-5, atol=1e-5)
                 assert x0.abs().max() > diff_td3.X0_CLIP  # so the missing clip was exercised
                 continue
             unclipped = x0.abs() < diff_td3.X0_CLIP
-            eq11 = (x - (1 - alphas[i]) / (1 - s["alpha_bars"][i]).sqrt() * eps) / alphas[i].sqrt()
             torch.testing.assert_close(step[unclipped], eq11[unclipped], rtol=1e-4, atol=1e-5)
             checked += int(unclipped.sum())
     assert checked > 500

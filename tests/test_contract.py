@@ -14,6 +14,7 @@ import sys
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import CorruptAtStep
 
 import nonprehensile_gym
 from nonprehensile_gym import suite
@@ -123,25 +124,6 @@ def test_the_scripted_pusher_reads_only_the_observation():
 
 
 # ---------------------------------------------------------------------- vector environments
-class CorruptAtStep(gym.Wrapper):
-    """Test double: corrupts the simulation (a NaN object velocity) before step ``k`` of
-    each episode, as a solver blow-up would."""
-
-    def __init__(self, env, k: int):
-        super().__init__(env)
-        self.k, self.t = k, 0
-
-    def reset(self, **kwargs):
-        self.t = 0
-        return self.env.reset(**kwargs)
-
-    def step(self, action):
-        self.t += 1
-        if self.t == self.k:
-            self.env.unwrapped.task.physics.data.qvel[6] = np.nan
-        return self.env.step(action)
-
-
 def _make(steps: int, corrupt_at: int | None = None):
     env = gym.make("nonprehensile_gym:PoseAlignCubePlanar-v0", max_episode_steps=steps, **SMALL)
     return CorruptAtStep(env, corrupt_at) if corrupt_at else env
