@@ -3,6 +3,7 @@ are measured with the full budgets, never here: speed and rates are benchmarks, 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -21,6 +22,11 @@ REPO = Path(__file__).resolve().parents[1]
         ("primitive.py", ["--pokes", "1", "--objects", "mug_00"], ["| mug | uniform | 1 |", "| **all** |"]),
         ("scripted_baseline.py", ["--episodes", "1", "--tasks", "cube-planar"], ["cube-planar"]),
         ("solvability.py", ["--tasks", "cube-planar", "--cube-episodes", "1", "--k", "4"], ["| **overall** | 1 |"]),
+        (
+            "network_speed.py",
+            ["--nets", "small", "--points", "64", "--batch-size", "4", "--updates", "1", "--repeats", "1"],
+            ["| small | 64 + 64 |"],
+        ),
     ],
     ids=lambda v: v if isinstance(v, str) else None,
 )
@@ -34,3 +40,31 @@ def test_benchmark_runs_and_prints_its_table(script, args, expected, tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     for text in expected:
         assert text in out.stdout, f"{script}: {text!r} not in its output:\n{out.stdout[-2000:]}"
+
+
+@pytest.mark.parametrize("net", ["tiny", "small"])
+def test_network_speed_times_one_update_two_ways(net):
+    """The ratio network_speed.py reports compares two ways of computing the SAME update: from the same
+    weights and noise, HACMan's structure as written and the fast path give the same losses and the
+    same weights after a critic and an actor step (to float32 rounding: the sums run in another order)."""
+    import torch
+    from conftest import load_script
+
+    bench = load_script("benchmarks/network_speed.py")
+    batch, next_batch = (bench.real_batch("PoseAlignCubePlanar-v0", 64, 4, seed) for seed in (0, 1))
+    learners = [bench.Learner(net, 64, seed=3) for _ in range(2)]
+    losses = []
+    for learner, fast in zip(learners, (False, True)):
+        torch.manual_seed(7)  # the target policy's smoothing noise
+        losses.append(learner.update(batch, next_batch, True, fast, contextlib.nullcontext))
+    (critic_plain, actor_plain), (critic_fast, actor_fast) = losses
+    assert critic_fast == pytest.approx(critic_plain, rel=1e-5)
+    assert actor_fast == pytest.approx(actor_plain, rel=1e-5)
+    for module in ("actor", "qf"):
+        plain, fast = (getattr(x, module).state_dict() for x in learners)
+        for name in plain:
+            torch.testing.assert_close(fast[name], plain[name], rtol=1e-5, atol=1e-6, msg=f"{module}.{name}")
+    # and the update moved the weights (a path that skipped its step would not)
+    fresh = bench.Learner(net, 64, seed=3)
+    moved = [not torch.equal(p, q) for p, q in zip(fresh.actor.parameters(), learners[1].actor.parameters())]
+    assert any(moved)
