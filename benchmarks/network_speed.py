@@ -28,7 +28,11 @@ and gradients equal.
     python benchmarks/network_speed.py --precision bf16 --threads 2      # on a CPU with native bf16
 
 Prints per configuration the median CPU ms per update of each path over ``--repeats`` alternations
-and their ratio (as written / fast), with the spread of the per-repeat ratios.
+and their ratio (as written / fast), with the spread of the per-repeat ratios; the floating-point
+operations of the matrix products per update (``torch.utils.flop_counter``, averaged over one
+policy-frequency cycle) and the rate the fast path reaches with them, beside this core's rate on a
+plain matrix product of the first set-abstraction layer's shape: how much of an update is
+arithmetic the network needs and how much is overhead.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from _scripts import load_agent
+from torch.utils.flop_counter import FlopCounterMode
 
 import nonprehensile_gym  # noqa: F401  (registers the env ids)
 
@@ -134,6 +139,27 @@ def time_updates(learner, batches, updates: int, policy_frequency: int, fast: bo
     return (time.process_time() - t0) / updates
 
 
+def flops_per_update(learner, batches, policy_frequency: int, fast: bool, amp) -> float:
+    """Floating-point operations of the matrix products (matmul, addmm, bmm, ...) per update, averaged
+    over one cycle of ``policy_frequency`` updates whose last has the actor step."""
+    counter = FlopCounterMode(display=False)
+    with counter:
+        for k in range(policy_frequency):
+            learner.update(batches[k % 2], batches[(k + 1) % 2], k == policy_frequency - 1, fast, amp)
+    return counter.get_total_flops() / policy_frequency
+
+
+def matmul_rate() -> float:
+    """FLOP/s of this process on one (191000, 64) @ (64, 128) float32 product, CPU time: the shape of the
+    paper net's first set-abstraction layers on the ragged edges of 64 clouds of 400 + 400 points."""
+    a, w = torch.randn(191_000, 64), torch.randn(64, 128)
+    a @ w
+    t0 = time.process_time()
+    for _ in range(5):
+        a @ w
+    return 5 * 2 * a.shape[0] * a.shape[1] * w.shape[1] / (time.process_time() - t0)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--nets", nargs="+", default=["tiny", "small"], choices=["small", "paper", "tiny"])
@@ -162,8 +188,12 @@ def main():
         f"{a.policy_frequency}, {a.updates} updates x {a.repeats} repeats per path, torch {torch.__version__}, "
         f"observations of {a.env_id}"
     )
-    print("| net | points | as written, CPU ms/update | fast, CPU ms/update | ratio (median) | ratio range |")
-    print("|---|---|---|---|---|---|")
+    print(f"this core's rate on a plain matrix product: {matmul_rate() / 1e9:.0f} GFLOP/s (float32)")
+    print(
+        "| net | points | as written, CPU ms/update | fast, CPU ms/update | ratio (median) | ratio range "
+        "| GFLOP/update as written | GFLOP/update fast | fast GFLOP/s |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
     for n in a.points:
         batches = [real_batch(a.env_id, n, a.batch_size, a.seed + 1000 * i) for i in range(2)]
         for net in a.nets:
@@ -173,9 +203,11 @@ def main():
                 plain.append(time_updates(learner, batches, a.updates, a.policy_frequency, False, amp))
                 fast.append(time_updates(learner, batches, a.updates, a.policy_frequency, True, amp))
                 ratios.append(plain[-1] / fast[-1])
+            flops = [flops_per_update(learner, batches, a.policy_frequency, f, amp) for f in (False, True)]
             print(
                 f"| {net} | {n} + {n} | {1e3 * statistics.median(plain):.0f} | {1e3 * statistics.median(fast):.0f} "
-                f"| {statistics.median(ratios):.1f}x | {min(ratios):.1f}-{max(ratios):.1f}x |",
+                f"| {statistics.median(ratios):.1f}x | {min(ratios):.1f}-{max(ratios):.1f}x "
+                f"| {flops[0] / 1e9:.2f} | {flops[1] / 1e9:.2f} | {flops[1] / statistics.median(fast) / 1e9:.0f} |",
                 flush=True,
             )
 
