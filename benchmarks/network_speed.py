@@ -20,8 +20,10 @@ process, alternating, on the same batches of real observations:
 One update: HACMan's critic update (target actor and target critic on s', twin critic at the
 stored location) and, every ``--policy-frequency``-th update (the bar's prototypes: 2), the actor
 update; the optimiser steps included, the replay sampling not (the same for both). Both paths use
-the agent's own modules, losses and optimisers; tests/test_agents.py proves the two paths' outputs
-and gradients equal.
+the agent's own modules, losses and optimisers. The fast update is ``agents/hacman.py``'s train()
+step written out again (the agent keeps it inline, CleanRL style, so there is nothing to call);
+tests/test_agents.py proves the two network paths' outputs and gradients equal, and
+tests/test_benchmarks.py that both updates here leave the same losses and weights.
 
     python benchmarks/network_speed.py                                   # tiny and small, 200 points
     python benchmarks/network_speed.py --nets paper --points 400 --updates 2 --repeats 2
@@ -145,7 +147,8 @@ def flops_per_update(learner, batches, policy_frequency: int, fast: bool, amp) -
     counter = FlopCounterMode(display=False)
     with counter:
         for k in range(policy_frequency):
-            learner.update(batches[k % 2], batches[(k + 1) % 2], k == policy_frequency - 1, fast, amp)
+            b, b_next = batches[k % len(batches)], batches[(k + 1) % len(batches)]
+            learner.update(b, b_next, k == policy_frequency - 1, fast, amp)
     return counter.get_total_flops() / policy_frequency
 
 

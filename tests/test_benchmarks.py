@@ -10,6 +10,8 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
+from conftest import load_script
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -47,9 +49,6 @@ def test_network_speed_times_one_update_two_ways(net):
     """The ratio network_speed.py reports compares two ways of computing the SAME update: from the same
     weights and noise, HACMan's structure as written and the fast path give the same losses and the
     same weights after a critic and an actor step (to float32 rounding: the sums run in another order)."""
-    import torch
-    from conftest import load_script
-
     bench = load_script("benchmarks/network_speed.py")
     batch, next_batch = (bench.real_batch("PoseAlignCubePlanar-v0", 64, 4, seed) for seed in (0, 1))
     learners = [bench.Learner(net, 64, seed=3) for _ in range(2)]
