@@ -92,11 +92,15 @@ def read_run(run: Path) -> dict:
     files of (last event - first event), so the time between a kill and the resume is not
     counted. ``precision`` is the learner's, from the hyperparameters text that each file starts
     with: that of the last file, the precision the run ended in (the one its saved model has, as
-    ``final_eval.py`` reads it), should a resume have switched it.
+    ``final_eval.py`` reads it), should a resume have switched it. ``torch_threads`` comes from the
+    same table (0: torch's default; None: a table without the row): the thread count splits
+    torch's reductions differently, so the same seed at another count is another run, equal in
+    distribution, not bit for bit (README, the agents' "Reproducibility").
     """
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     record: dict = {"run": run.name, "wall_time_s": 0.0}
+    threads = None  # the last file's
     precisions: list[str] = []  # of each event file, in order: a resume may give --bf16 or --no-bf16
     last: dict = {}
     series: dict[int, float] = {}  # eval step -> success; a step logged again after a resume: the later file's
@@ -106,6 +110,7 @@ def read_run(run: Path) -> dict:
         if "hyperparameters/text_summary" in acc.Tags()["tensors"]:
             text = acc.Tensors("hyperparameters/text_summary")[-1].tensor_proto.string_val[0].decode()
             precisions.append(precision_of(text))
+            threads = hyperparameter_rows(text).get("torch_threads")
         times = [e.wall_time for tag in acc.Tags()["scalars"] for e in acc.Scalars(tag)]
         if times:
             record["wall_time_s"] += max(times) - min(times)
@@ -121,6 +126,7 @@ def read_run(run: Path) -> dict:
     if len(set(precisions)) > 1:
         print(f"{run.name}: resumed in another precision ({' then '.join(precisions)}); recorded as {precisions[-1]}")
     record["precision"] = precisions[-1]
+    record["torch_threads"] = int(threads) if threads is not None else None
     for key, tag in (
         ("final_eval_success", "eval/train_success_rate"),
         ("final_eval_distance_m", "eval/train_final_distance"),
@@ -135,14 +141,21 @@ def read_run(run: Path) -> dict:
     return record
 
 
+def hyperparameter_rows(hyperparameters: str) -> dict[str, str]:
+    """{param: value} of the ``|param|value|`` table that an agent writes to TensorBoard at the
+    start (and at every resume); a text that is not such a table is a ValueError."""
+    rows = dict(line.strip("|").split("|", 1) for line in hyperparameters.splitlines() if line.count("|") == 3)
+    if "param" not in rows:
+        raise ValueError(f"hyperparameters: not an agent's |param|value| table: {hyperparameters[:200]!r}")
+    return rows
+
+
 def precision_of(hyperparameters: str) -> str:
     """'bf16' or 'fp32': the learner's precision, from the ``|param|value|`` table that an agent
     writes to TensorBoard at the start (and at every resume). A run's numerics depend on it: the
     same seed in the other precision is another run (README, "bf16 only where the CPU has it").
     A table without a bf16 row is an agent without the option (``agents/diffsac.py``): float32."""
-    rows = dict(line.strip("|").split("|", 1) for line in hyperparameters.splitlines() if line.count("|") == 3)
-    if "param" not in rows:
-        raise ValueError(f"hyperparameters: not an agent's |param|value| table: {hyperparameters[:200]!r}")
+    rows = hyperparameter_rows(hyperparameters)
     if rows.get("bf16", "False") not in ("True", "False"):
         raise ValueError(f"hyperparameters: bf16 must be True or False, got {rows['bf16']!r}")
     return "bf16" if rows.get("bf16") == "True" else "fp32"

@@ -15,13 +15,13 @@ from conftest import load_agent, load_script, small_args
 plot_curves, learning = load_script("scripts/plot_curves.py"), load_script("benchmarks/learning.py")
 
 
-def write_run(folder: Path, values: list[float], first_step: int = 5000, bf16: bool = True):
+def write_run(folder: Path, values: list[float], first_step: int = 5000, bf16: bool = True, threads: int = 1):
     """One event file of evaluations every 5k steps from first_step (a resumed run adds another),
     after the hyperparameters table that an agent writes first."""
     from torch.utils.tensorboard import SummaryWriter
 
     with SummaryWriter(str(folder)) as writer:
-        writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n|seed|1|\n|bf16|{bf16}|\n|torch_threads|1|")
+        writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n|seed|1|\n|bf16|{bf16}|\n|torch_threads|{threads}|")
         for i, v in enumerate(values):
             writer.add_scalar("eval/train_success_rate", v, first_step + i * 5000)
 
@@ -110,7 +110,8 @@ def test_every_train_object_is_evaluated():
 def test_a_runs_precision_is_read_from_its_hyperparameters_text(tmp_path):
     """read_run's precision: bf16 or fp32 from the |bf16|...| row of the event files' tables (a run
     resumed in the other precision: the last one's, the precision its model was saved in); no bf16
-    row is an agent without the option, float32; a folder without the table is a ValueError."""
+    row is an agent without the option, float32; a folder without the table is a ValueError. Its
+    torch_threads: the last table's row, which decides the bits of a run as the precision does."""
     assert learning.precision_of("|param|value|\n|-|-|\n|bf16|False|\n|net|tiny|") == "fp32"
     assert learning.precision_of("|param|value|\n|-|-|\n|bf16|True|") == "bf16"
     assert learning.precision_of("|param|value|\n|-|-|\n|net|tiny|") == "fp32"  # e.g. diffsac
@@ -123,9 +124,11 @@ def test_a_runs_precision_is_read_from_its_hyperparameters_text(tmp_path):
     folder = tmp_path / "Env-v0__hysac__1__100"
     write_run(folder, [0.2], bf16=False)
     assert learning.read_run(folder)["precision"] == "fp32"
+    assert learning.read_run(folder)["torch_threads"] == 1
     time.sleep(1.1)  # a second event file (names carry the second), as a resumed run writes
-    write_run(folder, [0.3], first_step=10000, bf16=True)
+    write_run(folder, [0.3], first_step=10000, bf16=True, threads=2)
     assert learning.read_run(folder)["precision"] == "bf16"
+    assert learning.read_run(folder)["torch_threads"] == 2  # the count the run ended with
     from torch.utils.tensorboard import SummaryWriter
 
     with SummaryWriter(str(tmp_path / "bare")) as writer:
