@@ -244,17 +244,26 @@ def merge_records(kept: list[dict], found: list[dict]) -> list[dict]:
 
 
 def machine() -> str:
-    """The machine a record was collected on: CPU model and logical cores (the README's figures
-    name it), e.g. 'Intel(R) Xeon(R) ... x 2'."""
+    """The machine a record was collected on: CPU model, its family and model numbers where
+    /proc/cpuinfo has them, and logical cores (the README's figures name it), e.g. 'AMD EPYC
+    (family 25, model 17) x 2'. The numbers tell apart kinds that share a model name, such as
+    Zen 3 (25, 1: AVX2 only, float32) and Zen 4 (25, 17: native bf16) EPYCs, whose preset takes
+    another precision."""
     import os
     import platform
 
-    model = platform.processor() or platform.machine()
+    model, numbers = platform.processor() or platform.machine(), {}
     with contextlib.suppress(OSError):
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
+            key, _, value = line.partition(":")
+            key = key.strip()
+            if key in ("model name", "cpu family", "model") and key not in numbers:
+                numbers[key] = value.strip()
+            if not line.strip() and numbers:  # the first processor's block only
                 break
+    model = numbers.get("model name", model)
+    if "cpu family" in numbers and "model" in numbers:
+        model += f" (family {numbers['cpu family']}, model {numbers['model']})"
     return f"{model} x {os.cpu_count()}"
 
 

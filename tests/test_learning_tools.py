@@ -352,3 +352,16 @@ def test_face_angle_and_a_replay_that_is_the_agents_own_evaluation(tmp_path, mon
     assert all(len(e["angles"]) >= 1 and face.classify(e) in ("success", "off_face", "on_face") for e in eps)
     with pytest.raises(ValueError, match=r"objects: \['mug_00'\] not in the 'train' split"):
         face.replay(model, "train", 3, ["mug_00"])
+
+
+def test_machine_names_the_cpu_kind_and_cores():
+    """A ledger record's machine: the CPU's model name, with its family and model numbers on
+    Linux (two EPYC kinds share the name 'AMD EPYC' and take different precisions), and the
+    logical cores."""
+    here = learning.machine()
+    assert here.endswith(f" x {os.cpu_count()}")
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file() and "cpu family" in cpuinfo.read_text():
+        first = cpuinfo.read_text().split("\n\n")[0]
+        rows = {k.strip(): v.strip() for k, _, v in (line.partition(":") for line in first.splitlines())}
+        assert here == f"{rows['model name']} (family {rows['cpu family']}, model {rows['model']}) x {os.cpu_count()}"
