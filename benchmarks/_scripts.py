@@ -12,8 +12,9 @@ Each file is executed once per process and kept in ``sys.modules`` under one nam
 ``sys.modules`` while it builds the class.
 
 It also holds the little the benchmarks share beyond loading: the agents' order, how a saved
-model's arguments are read, a scratch folder, and the committed ledgers' file format
-(``read_ledger``, ``write_ledger``).
+model's arguments are read, a scratch folder, the committed ledgers' file format
+(``read_ledger``, ``write_ledger``) and the name of the CPU that a figure was measured on
+(``cpu_name``).
 """
 
 from __future__ import annotations
@@ -86,6 +87,27 @@ def saved_args(module: ModuleType, path: str | Path):
     the saved values, this version's defaults for fields the file lacks, unknown saved fields named
     and ignored), so that every script reads a model as the agent's own evaluation does."""
     return module.parse_args(["--load-model", str(path), "--eval-only"])
+
+
+def cpu_name() -> str:
+    """The CPU's model name, with its family and model numbers where /proc/cpuinfo has them (Linux
+    on x86), e.g. 'AMD EPYC (family 25, model 17)'; elsewhere what ``platform`` knows. The numbers
+    tell apart kinds that share a model name, such as Zen 3 (25, 1: AVX2 only, float32) and Zen 4
+    (25, 17: native bf16) EPYCs, whose CPU preset takes another precision."""
+    import platform
+
+    fields: dict[str, str] = {}  # of the first processor's block
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if not line.strip() and fields:
+                break
+            key, _, value = line.partition(":")
+            if key.strip() in ("model name", "cpu family", "model"):
+                fields.setdefault(key.strip(), value.strip())
+    name = fields.get("model name") or platform.processor() or platform.machine()
+    if "cpu family" in fields and "model" in fields:
+        name += f" (family {fields['cpu family']}, model {fields['model']})"
+    return name
 
 
 @contextlib.contextmanager

@@ -31,7 +31,6 @@ collected since 2026-12-14; those of earlier sessions are in the README's tables
 from __future__ import annotations
 
 import argparse
-import contextlib
 import datetime
 import json
 import subprocess
@@ -40,7 +39,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _scripts import HYBRID_AGENTS, read_ledger, run_key, write_ledger
+from _scripts import HYBRID_AGENTS, cpu_name, read_ledger, run_key, write_ledger
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -244,27 +243,11 @@ def merge_records(kept: list[dict], found: list[dict]) -> list[dict]:
 
 
 def machine() -> str:
-    """The machine a record was collected on: CPU model, its family and model numbers where
-    /proc/cpuinfo has them, and logical cores (the README's figures name it), e.g. 'AMD EPYC
-    (family 25, model 17) x 2'. The numbers tell apart kinds that share a model name, such as
-    Zen 3 (25, 1: AVX2 only, float32) and Zen 4 (25, 17: native bf16) EPYCs, whose preset takes
-    another precision."""
+    """The machine a record was collected on: ``cpu_name()`` and the logical cores (the README's
+    figures name it), e.g. 'AMD EPYC (family 25, model 17) x 2'."""
     import os
-    import platform
 
-    model, numbers = platform.processor() or platform.machine(), {}
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            key = key.strip()
-            if key in ("model name", "cpu family", "model") and key not in numbers:
-                numbers[key] = value.strip()
-            if not line.strip() and numbers:  # the first processor's block only
-                break
-    model = numbers.get("model name", model)
-    if "cpu family" in numbers and "model" in numbers:
-        model += f" (family {numbers['cpu family']}, model {numbers['model']})"
-    return f"{model} x {os.cpu_count()}"
+    return f"{cpu_name()} x {os.cpu_count()}"
 
 
 def run_folder(env_id: str, agent: str, seed: int) -> Path | None:

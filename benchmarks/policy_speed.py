@@ -23,13 +23,12 @@ import argparse
 import dataclasses
 import inspect
 import os
-import platform
 import tempfile
 import time
 
 import numpy as np
 import torch
-from _scripts import load_agent
+from _scripts import cpu_name, load_agent
 
 # (label, agent file, policy, overrides)
 VARIANTS = [
@@ -161,14 +160,8 @@ def main():
         rows = [(*key, *value) for key, value in best.items()]
     finally:
         os.chdir(cwd)
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
     print(
-        f"\n{cpu}, {os.cpu_count()} cores, torch {torch.__version__}, {a.threads} thread(s), bf16 {a.bf16}; "
+        f"\n{cpu_name()}, {os.cpu_count()} cores, torch {torch.__version__}, {a.threads} thread(s), bf16 {a.bf16}; "
         f"{a.num_points} + {a.num_points} points, batch {a.batch_size}; act: one observation, fastest of "
         f"{a.act_repeats} calls; update: mean over {a.updates} updates of a short run; fastest of {a.rounds} rounds; "
         f"load average {os.getloadavg()[0]:.1f}\n"
