@@ -80,25 +80,25 @@ def main():
         torch.set_num_threads(a.threads)
     device = torch.device(a.device)
     torch.manual_seed(0)
-    O, A, B = a.obs_dim, a.action_dim, a.batch_size
+    S, A, B = a.obs_dim, a.action_dim, a.batch_size
     scale, bias = np.ones(A, np.float32), np.zeros(A, np.float32)
-    batch = (torch.randn(B, O, device=device), torch.rand(B, A, device=device) * 2 - 1, torch.randn(B, device=device),
-             torch.randn(B, O, device=device), torch.zeros(B, device=device))  # fmt: skip
+    batch = (torch.randn(B, S, device=device), torch.rand(B, A, device=device) * 2 - 1, torch.randn(B, device=device),
+             torch.randn(B, S, device=device), torch.zeros(B, device=device))  # fmt: skip
     configs = [("gaussian", None)] + [("diffusion", k) for k in a.steps]
-    print(f"device {device} ({torch.get_num_threads()} threads), obs {O}, action {A}, hidden {a.hidden_dim}, batch {B}")
+    print(f"device {device} ({torch.get_num_threads()} threads), obs {S}, action {A}, hidden {a.hidden_dim}, batch {B}")
     print(f"| policy | K | actor params | action (ms, batch 1) | update (ms, batch {B}) | updates/s |")
     print("|---|---|---|---|---|---|")
     for policy, K in configs:
         if policy == "gaussian":
-            actor = diffsac.GaussianActor(O, A, scale, bias, a.hidden_dim).to(device)
+            actor = diffsac.GaussianActor(S, A, scale, bias, a.hidden_dim).to(device)
         else:
-            actor = diffsac.DiffusionActor(O, A, scale, bias, K, a.hidden_dim).to(device)
-        qf1, qf2, qf1_t, qf2_t = (diffsac.SoftQNetwork(O, A, a.hidden_dim).to(device) for _ in range(4))
+            actor = diffsac.DiffusionActor(S, A, scale, bias, K, a.hidden_dim).to(device)
+        qf1, qf2, qf1_t, qf2_t = (diffsac.SoftQNetwork(S, A, a.hidden_dim).to(device) for _ in range(4))
         q_opt = torch.optim.Adam(list(qf1.parameters()) + list(qf2.parameters()), lr=1e-3)
         actor_opt = torch.optim.Adam(actor.parameters(), lr=3e-4)
         log_alpha = torch.zeros(1, requires_grad=True, device=device)
         a_opt = torch.optim.Adam([log_alpha], lr=1e-3)
-        one = torch.randn(1, O, device=device)
+        one = torch.randn(1, S, device=device)
         nets = (actor, qf1, qf2, qf1_t, qf2_t, q_opt, actor_opt, log_alpha, a_opt)
 
         def act(actor=actor, one=one):
