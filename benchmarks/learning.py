@@ -281,7 +281,10 @@ def main():
         help="launch nothing: merge the runs in runs/ into the ledger, summarise and plot it",
     )
     parser.add_argument(
-        "--plot", type=Path, default=None, help="where the plot goes (default docs/learning_<env_id>.png)"
+        "--plot",
+        type=Path,
+        default=None,
+        help="where the plot goes (default runs/learning_<env_id>.png; the README's docs/ plots only when named)",
     )
     parser.add_argument("--random-baseline", action="store_true", help="only measure the random policy")
     parser.add_argument(
@@ -357,7 +360,9 @@ def main():
     print(f"{len(found)} runs read from runs/, {len(book['runs'])} in {ledger.relative_to(ROOT)}")
     print(markdown_table(book["runs"]))
     print(agent_summary(book["runs"], a.bar))
-    out = a.plot if a.plot is not None else ROOT / "docs" / f"learning_{a.env_id}.png"
+    # Not docs/ by default: the README's plots hold runs collected before the ledgers existed, and a
+    # plain --collect once redrew one of them from the ledger alone.
+    out = a.plot if a.plot is not None else ROOT / "runs" / f"learning_{a.env_id}.png"
     subprocess.run(
         [
             sys.executable,
