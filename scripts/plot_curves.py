@@ -10,7 +10,7 @@ planar pusher (0.81 on cube-planar, 0.47 on PoseAlignPlanar-v0's train objects; 
 uniformly random policy (measured by
 ``benchmarks/learning.py --random-baseline``, or given with --random).
 
-    python scripts/plot_curves.py runs --env-id PoseAlignCubePlanar-v0 --out docs/learning_cube_planar.png
+    python scripts/plot_curves.py runs --env-id PoseAlignCubePlanar-v0 --out runs/learning_cube_planar.png
     python scripts/plot_curves.py runs --tag charts/success_rate     # training episodes instead of evaluation
     python scripts/plot_curves.py docs/results/learning_PoseAlignPlanar-v0.json --env-id PoseAlignPlanar-v0
 """
