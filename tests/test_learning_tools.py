@@ -343,12 +343,22 @@ def test_face_angle_and_a_replay_that_is_the_agents_own_evaluation(tmp_path, mon
     assert face.face_angle([0, 0, 0, c, s, 0, 0], goal) == pytest.approx(90.0)
     assert face.face_angle([0, 0, 0, 0, 1, 0, 0], goal) == pytest.approx(180.0)
     assert face.face_angle([0.3, 0.2, 0.02, c, 0, 0, s], goal) == pytest.approx(0.0, abs=1e-6)  # about z
+    # a miss split in two: 5 cm (3-4-5) and a quarter turn about z; a quarter turn about x is 90 deg too
+    assert face.miss_parts([0.13, 0.04, 0.02, c, 0, 0, s], goal) == pytest.approx((0.05, 90.0))
+    assert face.miss_parts([0.1, 0.0, 0.02, c, s, 0, 0], goal) == pytest.approx((0.0, 90.0))
+    assert face.miss_parts([0.1, 0.0, 0.02, -1.0, 0, 0, 0], goal) == pytest.approx((0.0, 0.0), abs=1e-6)  # -q is q
+    # a stall: the last 5 pokes brought it less than 5 mm closer (here 4 mm), not 6 mm
+    assert face.stalled({"distances": [0.2, 0.1, 0.09, 0.08, 0.07, 0.064, 0.063, 0.062, 0.061, 0.06, 0.06]})
+    assert not face.stalled({"distances": [0.2, 0.1, 0.09, 0.08, 0.07, 0.066, 0.063, 0.062, 0.061, 0.06, 0.06]})
+    assert face.invalid_share([{"invalid": ["", "pre-contact pose in collision"]}, {"invalid": ["", ""]}]) == 0.25
     agent, model = load_agent("hacman"), tiny_model("hacman")
     monkeypatch.chdir(tmp_path)
     ((_, own),) = agent.train(small_args(agent, load_model=str(model), eval_only=True, eval_episodes=3))["eval"]
     eps = face.replay(model, "train", 3)
     assert [e["success"] for e in eps] == [bool(x) for x in own["train"]["success"]]
     assert [e["distance"] for e in eps] == own["train"]["distance"]
+    assert all(e["distances"][-1] == e["distance"] and len(e["distances"]) == len(e["angles"]) == len(e["invalid"])
+               for e in eps)  # fmt: skip
     assert all(len(e["angles"]) >= 1 and face.classify(e) in ("success", "off_face", "on_face") for e in eps)
     with pytest.raises(ValueError, match=r"objects: \['mug_00'\] not in the 'train' split"):
         face.replay(model, "train", 3, ["mug_00"])
