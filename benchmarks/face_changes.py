@@ -112,7 +112,8 @@ def classify(episode: dict) -> str:
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("model", type=Path, help="a hybrid agent's .cleanrl_model")
-    parser.add_argument("--split", default="train", choices=["train", "unseen_instance", "unseen_category"])
+    parser.add_argument("--split", nargs="+", default=["train"], choices=["train", "unseen_instance", "unseen_category"],
+                        help="one or more splits; the summary lines pool their episodes")  # fmt: skip
     parser.add_argument("--episodes", type=int, default=96, help="evaluation episodes of the split (final_eval's)")
     parser.add_argument("--objects", nargs="+", default=None, help="only these objects (default: all)")
     parser.add_argument("--json", type=Path, default=None, help="also write the episodes' records here")
@@ -121,14 +122,14 @@ def main():
         parser.error(f"--episodes must be >= 1, got {a.episodes}")
     if not a.model.is_file():
         parser.error(f"model: no file at {a.model}")
-    eps = replay(a.model, a.split, a.episodes, a.objects)
+    eps = [{**e, "split": split} for split in a.split for e in replay(a.model, split, a.episodes, a.objects)]
     if a.json is not None:
         a.json.write_text(json.dumps([{**e, "kind": classify(e)} for e in eps], indent=1))
-    print(f"{a.model}: {a.split}, {a.episodes} evaluation episodes, face change above {FACE_ANGLE:.0f} deg")
+    print(f"{a.model}: {', '.join(a.split)}, {a.episodes} evaluation episodes each, face change above {FACE_ANGLE:.0f} deg")
     print("| object | episodes | success | failed off the goal's face (first left at poke) | failed on it (final distance) |")
     print("|---|---|---|---|---|")
     kinds = [classify(e) for e in eps]
-    for name in dict.fromkeys(e["object"] for e in eps):
+    for name in dict.fromkeys(e["object"] for e in eps):  # the splits share no object
         mine = [(e, kind) for e, kind in zip(eps, kinds) if e["object"] == name]
         off = [e for e, kind in mine if kind == "off_face"]
         on = [e for e, kind in mine if kind == "on_face"]
@@ -150,7 +151,7 @@ def main():
             f"on-face misses: median final translation {100 * median('translation'):.1f} cm, rotation"
             f" {median('rotation'):.0f} deg; closest distance median {100 * np.median(closest):.1f} cm;"
             f" {sum(map(stalled, on))} of {len(on)} stalled (< {100 * STALL_GAIN:.1f} cm closer over their last"
-            f" {STALL_POKES} pokes); {sum(not any(v == '' for v in e['invalid']) for e in on)} had no valid poke"
+            f" {STALL_POKES} pokes); {sum(all(e['invalid']) for e in on)} had no valid poke"
         )
     print(
         "invalid pokes: "
