@@ -8,8 +8,8 @@ own train() (its "updates_per_second", the figure it logs). Prints a table.
     python benchmarks/agent_speed.py                         # every preset, 200 and 400 points
     python benchmarks/agent_speed.py --nets tiny small --points 200 --threads 1 2 --updates 40
     python benchmarks/agent_speed.py --cuda --nets paper --points 400 --updates 200   # on a GPU
-    # issue 8's prototype bar, like for like: both cores, bf16, an actor update every other step,
-    # start-up excluded (run on an otherwise idle machine)
+    # the steady rate on both cores, bf16, an actor update every other step, start-up excluded
+    # (on an otherwise idle machine)
     python benchmarks/agent_speed.py --threads 2 --precision bf16 --policy-frequency 2 --steady
 
 ``--steady`` times every configuration twice, with N and 2N updates, and reports
@@ -25,7 +25,9 @@ import io
 import itertools
 
 import torch
-from _scripts import in_scratch_folder, load_agent
+
+from benchmarks.common import in_scratch_folder, load_agent
+from nonprehensile_rl.pointnet import Backbone
 
 
 def updates_per_second(
@@ -108,7 +110,7 @@ def main():
     print("|---|---|---|---|---|---|---|")
     configs = itertools.product(a.threads, a.precision, agents.items(), a.nets, a.points)
     for threads, precision, (name, agent), net, n in configs:
-        params = sum(p.numel() for p in agent.Backbone(net, n).parameters())
+        params = sum(p.numel() for p in Backbone(net, n).parameters())
         k = max(4, a.updates // 4) if net == "paper" and not a.cuda else a.updates
         kwargs = {
             "net": net,

@@ -18,7 +18,6 @@ episodes; a new evaluation replaces the old one), and the pooled figures are ove
 records of the requested agents and seeds, per agent and precision (a model evaluates in the
 precision it learned in, bf16 or fp32; the same seed in both is two runs, not two seeds): a seed
 whose run folder is gone (runs/ does not outlive its machine) is pooled from its recorded episodes.
-The ledger holds the evaluations made since 2026-12-14.
 
     python benchmarks/final_eval.py --env-id PoseAlignCubePlanar-v0 --episodes 200
     python benchmarks/final_eval.py --env-id PoseAlignPlanar-v0 --agents hacman hysac --episodes 96
@@ -34,19 +33,20 @@ import math
 from pathlib import Path
 
 import numpy as np
-from _scripts import HYBRID_AGENTS as AGENTS
-from _scripts import (
+
+from benchmarks import learning
+from benchmarks.common import HYBRID_AGENTS as AGENTS
+from benchmarks.common import (
     ROOT,
     in_scratch_folder,
     load_agent,
-    load_script,
     read_ledger,
     run_key,
     saved_args,
     write_ledger,
 )
-
-SPLITS = ("train", "unseen_instance", "unseen_category")
+from nonprehensile_rl.cli import parse_args
+from nonprehensile_rl.evaluation import SPLITS
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -68,7 +68,7 @@ def evaluate_model(agent_name: str, model: Path, episodes: int, threads: int) ->
     agent = load_agent(agent_name, AGENTS)
     argv = ["--load-model", str(model), "--eval-only", "--eval-episodes", str(episodes)]
     argv += ["--torch-threads", str(threads)]
-    args = agent.parse_args(argv)
+    args = parse_args(agent.Args, argv)
     with in_scratch_folder(), contextlib.redirect_stdout(io.StringIO()):
         ((_, results),) = agent.train(args)["eval"]
     return {split: {k: r[k] for k in ("success", "distance", "objects")} for split, r in results.items()}
@@ -134,7 +134,6 @@ def main():
     a = parser.parse_args()
     if a.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {a.episodes}")
-    learning = load_script("benchmarks/learning.py")
 
     runs, skipped = [], []
     for agent in a.agents:

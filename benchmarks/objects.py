@@ -4,7 +4,9 @@ Prints, per set: build time per object (procedural44: generate + CoACD + stable 
 housekeep44: import with its precomputed hulls + stable poses), CoACD time per object
 (procedural44 as built; housekeep44 by running CoACD on the normalised scan), number of
 collision parts, MuJoCo compile time of a one-object scene (floor + object with its visual
-mesh), and the size on disk.
+mesh), and the size on disk. The housekeep44 rows import from its scanned source folder
+(meshes/, collision/, manifest.json: the one ``python -m nonprehensile_gym.objects build-housekeep44
+--source DIR`` writes), given with ``--housekeep-source DIR`` or $NONPREHENSILE_GYM_HOUSEKEEP_SOURCE.
 
     python benchmarks/objects.py                    # 8 objects per set, spread over the index
     python benchmarks/objects.py --objects 44       # every object (several minutes)
@@ -16,6 +18,7 @@ Builds go to a temporary folder; the committed and imported sets are only read.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import statistics
 import tempfile
@@ -33,7 +36,10 @@ from nonprehensile_gym.objects.importer import import_object, read_manifest
 from nonprehensile_gym.objects.procedural import benchmark_specs
 from nonprehensile_gym.objects.stable_poses import floor_scene
 
-SHARED_HOUSEKEEP = Path(__file__).resolve().parents[2] / "shared" / "housekeep44"
+HOUSEKEEP_SOURCE = (
+    Path(os.environ["NONPREHENSILE_GYM_HOUSEKEEP_SOURCE"]) if os.environ.get("NONPREHENSILE_GYM_HOUSEKEEP_SOURCE") else None
+)
+"""The default of --housekeep-source: $NONPREHENSILE_GYM_HOUSEKEEP_SOURCE, None where it is unset."""
 
 
 def compile_seconds(asset, repeats: int = 3) -> float:
@@ -57,21 +63,22 @@ def sample(names: list[str], count: int) -> list[str]:
     return [names[i] for i in index]
 
 
-def bench_set(set_name: str, count: int, coacd: bool, scratch: Path) -> dict:
+def bench_set(set_name: str, count: int, coacd: bool, scratch: Path, source: Path | None = None) -> dict:
+    """The rows of ``count`` objects of a set; source: housekeep44's scanned source folder."""
     objects = load_object_set(set_name)
     names = sample(objects.names(), count)
     rows = []
     if set_name == "procedural44":
         specs = {s.name: s for s in benchmark_specs()}
     else:
-        manifest = {e["name"]: e for e in read_manifest(SHARED_HOUSEKEEP)}
+        manifest = {e["name"]: e for e in read_manifest(source)}
     for name in names:
         asset = objects[name]
         if set_name == "procedural44":
             report = build_procedural(specs[name], scratch / set_name, objects.provenance["seed"])
             coacd_s = report.coacd_seconds
         else:
-            report = import_object(SHARED_HOUSEKEEP, manifest[name], scratch / set_name, True, CoacdParams(),
+            report = import_object(source, manifest[name], scratch / set_name, True, CoacdParams(),
                                    _drops(asset))  # fmt: skip
             coacd_s = None
             if coacd:
@@ -107,6 +114,9 @@ def main() -> None:
     parser.add_argument("--sets", nargs="+", default=["procedural44", "housekeep44"])
     parser.add_argument("--objects", type=int, default=8, help="objects per set (spread over the index)")
     parser.add_argument("--no-coacd", action="store_true", help="skip CoACD on the imported scans")
+    parser.add_argument(
+        "--housekeep-source", type=Path, default=HOUSEKEEP_SOURCE, help="housekeep44's scanned source folder"
+    )
     args = parser.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}")
     with tempfile.TemporaryDirectory() as tmp:
@@ -114,7 +124,11 @@ def main() -> None:
             if set_name not in available_sets():
                 print(f"\n{set_name}: not available (import it first), skipped")
                 continue
-            result = bench_set(set_name, args.objects, not args.no_coacd, Path(tmp))
+            source = args.housekeep_source
+            if set_name == "housekeep44" and (source is None or not (source / "manifest.json").is_file()):
+                print(f"\n{set_name}: no scanned source folder (--housekeep-source DIR, now {source}), skipped")
+                continue
+            result = bench_set(set_name, args.objects, not args.no_coacd, Path(tmp), source)
             rows = result["rows"]
             print(f"\n{set_name}: {len(rows)} of {result['objects']} objects; "
                   f"whole set on disk {result['set_bytes'] / 2**20:.1f} MiB")  # fmt: skip

@@ -28,7 +28,10 @@ import time
 
 import numpy as np
 import torch
-from _scripts import cpu_name, load_agent
+
+from benchmarks.common import cpu_name, load_agent
+from nonprehensile_rl.cli import native_bf16
+from nonprehensile_rl.envs import to_tensor
 
 # (label, agent file, policy, overrides)
 VARIANTS = [
@@ -49,7 +52,7 @@ def act_ms(agent, args, obs, repeats: int) -> float:
     the undisturbed one."""
     torch.manual_seed(0)
     actor = agent.Actor(args.net, args.num_points, **policy_kwargs(agent, args))
-    points, flow = agent.to_tensor(obs, "cpu")
+    points, flow = to_tensor(obs, "cpu")
     points, flow = points[None], flow[None]
     if "critic" in inspect.signature(agent.act).parameters:  # HACMan's rule: Q of every point's motion
         critic = agent.TwinCritic(args.net, args.num_points)
@@ -105,7 +108,7 @@ def main():
     parser.add_argument(
         "--bf16",
         action=argparse.BooleanOptionalAction,
-        default=load_agent("hysac").native_bf16(),
+        default=native_bf16(),
         help="as the CPU preset: on where the CPU computes bf16 natively",
     )
     parser.add_argument("--variants", nargs="+", default=None, help="agent files to include (default: all)")

@@ -37,8 +37,7 @@ pokes; carry, stuck (no retreat direction freed the finger, so the gripper was h
 teleported) and diverged are counts of pokes.
 
 Default run (procedural44, 24 pokes per object and family, 2,112 pokes, 3 per episode,
-seed 0): about 7 minutes on one (shared) core of the development machine; the cube set with
-``--pokes 200`` about 1 minute.
+seed 0): minutes on one core; the cube set with ``--pokes 200`` a fraction of that.
 
     python benchmarks/primitive.py                         # procedural44
     python benchmarks/primitive.py --object-set cube --pokes 200

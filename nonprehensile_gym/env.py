@@ -218,6 +218,34 @@ class PoseAlign6DEnv(gym.Env):
         self._needs_reset = t.terminated or t.truncated
         return t.observation, t.reward, t.terminated, t.truncated, t.info
 
+    # ------------------------------------------------------------------ snapshots
+    def snapshot(self) -> dict[str, Any]:
+        """The environment's whole state: the task's episode (physics, goal, last observed
+        points; ``PoseAlignTask.snapshot``), the random generator and whether a reset is due.
+        ``restore(snapshot)`` on this env, or on another made with the same arguments (another
+        process included), continues with exactly the episode this one would have had: the
+        same actions give the same observations, rewards and infos bit for bit. It pickles
+        (numpy arrays, numbers, strings and a ``mujoco.MjData``), for checkpoints and for the
+        workers of a vector env."""
+        rng = self._np_random
+        return {
+            "task": self.task.snapshot(),
+            "np_random": None if rng is None else rng.bit_generator.state,
+            "np_random_seed": self._np_random_seed,
+            "needs_reset": self._needs_reset,
+        }
+
+    def restore(self, snapshot: dict[str, Any]) -> None:
+        """Return to a ``snapshot()`` of an environment made with the same arguments."""
+        self.task.restore(snapshot["task"])
+        if snapshot["np_random"] is None:
+            self._np_random = None
+        else:
+            self._np_random = np.random.Generator(getattr(np.random, snapshot["np_random"]["bit_generator"])())
+            self._np_random.bit_generator.state = snapshot["np_random"]
+        self._np_random_seed = snapshot["np_random_seed"]
+        self._needs_reset = snapshot["needs_reset"]
+
     # ------------------------------------------------------------------ rendering
     def render(self):
         if self.render_mode != "rgb_array":

@@ -12,10 +12,13 @@ The Gymnasium environment (:mod:`nonprehensile_gym.env`) and the dm_env environm
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
+import mujoco
 import numpy as np
 from dm_control.mujoco import wrapper as dm_wrapper
 
@@ -309,6 +312,41 @@ class PoseAlignTask:
             position, quat = physics.object_position(), physics.object_quaternion()
         physics.restore_state(saved)
         return np.asarray(position, dtype=np.float64), np.asarray(quat, dtype=np.float64)
+
+    # ------------------------------------------------------------------ snapshots
+    def snapshot(self) -> dict[str, Any]:
+        """The whole state of the current episode: the scene (object and scale), a copy of its
+        whole ``mjData`` (not only the integration state: the derived quantities the last step
+        left, contacts and positions computed before its last integration, are what the next step
+        starts from, and a state restored with ``mj_forward`` would differ from them in the last
+        bits), the model values an episode randomises (the geoms' friction) and the episode record
+        (goal, last observed points). Picklable. ``restore`` of it, in this task or in a new one
+        built with the same config, continues bit for bit; the random generator is the caller's
+        (the environment snapshots its own)."""
+        if self.episode is None:
+            return {"episode": None}
+        return {
+            "scene": (self.episode.name, self.episode.scale),
+            "data": copy.copy(self.physics.raw_data),  # MjData's copy is a deep one
+            "geom_friction": self.physics.raw_model.geom_friction.copy(),
+            "episode": dataclasses.asdict(self.episode),
+        }
+
+    def restore(self, snapshot: dict[str, Any]) -> None:
+        """Return to a ``snapshot()`` of a task with this config (its scene is built if needed)."""
+        if snapshot.get("episode") is None:
+            self.physics = self.cameras = self.episode = None
+            return
+        name, scale = snapshot["scene"]
+        if name not in self.names:
+            raise ValueError(f"snapshot: object {name!r} is not one of this task's objects; valid: {self.names}")
+        self.physics, self.cameras = self._scene(name, float(scale))
+        model = self.physics.raw_model
+        if np.shape(snapshot["geom_friction"]) != model.geom_friction.shape:
+            raise ValueError("snapshot: geom_friction of another model (was it taken with another config?)")
+        model.geom_friction[:] = snapshot["geom_friction"]
+        mujoco.mj_copyData(self.physics.raw_data, model, snapshot["data"])
+        self.episode = Episode(**{k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in snapshot["episode"].items()})
 
     # ------------------------------------------------------------------ acting
     def step(self, action, rng: np.random.Generator, frame_hook: FrameHook | None = None) -> Transition:

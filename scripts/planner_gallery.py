@@ -1,6 +1,6 @@
 """GIFs and PNG strips of re-orientations found by the oracle search planner.
 
-    MUJOCO_GL=egl python scripts/planner_gallery.py --out docs
+    python scripts/planner_gallery.py --out docs
 
 Three scenes, each searched for over seeded episodes and then replayed with rendering:
 - ``stand_up``: a lying can, bottle, shaker (...) raised onto its end (goal centre of mass
@@ -188,7 +188,7 @@ def main() -> None:
     parser.add_argument("--beam", type=int, default=0)
     parser.add_argument("--k2", type=int, default=16)
     parser.add_argument("--fps", type=float, default=20.0, help="frames per simulated second (and GIF speed)")
-    parser.add_argument("--size", type=int, nargs=2, default=(240, 320), help="frame height width, px")
+    parser.add_argument("--size", type=int, nargs=2, default=(360, 480), help="frame height width, px")
     parser.add_argument("--strip", type=int, default=6, help="frames of the key poke in the PNG strip")
     args = parser.parse_args()
     missing = []

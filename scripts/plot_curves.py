@@ -18,11 +18,12 @@ uniformly random policy (measured by
 from __future__ import annotations
 
 import argparse
-import sys
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+
+from benchmarks.common import read_ledger  # the ledgers' one reader
 
 SCRIPTED = {"PoseAlignCubePlanar-v0": 0.81, "PoseAlignPlanar-v0": 0.47, "PoseAlign6D-v0": 0.12}  # README, package 0.2.0
 """The scripted pusher's success on each task's train objects (README, benchmarks/scripted_baseline.py
@@ -70,11 +71,6 @@ def collect_ledger(path: Path, env_id: str, tag: str) -> dict[str, list[tuple[np
     folders. A ledger keeps one series per run, the deterministic evaluation's success on train.
     A curve is an agent, or where the ledger holds runs in both precisions, an agent in one
     precision ("hacman (fp32)"): a seed run again in the other one is not one more seed."""
-    benchmarks = str(Path(__file__).resolve().parents[1] / "benchmarks")
-    if benchmarks not in sys.path:
-        sys.path.append(benchmarks)
-    from _scripts import read_ledger  # the ledgers' one reader (benchmarks/_scripts.py)
-
     if tag != "eval/train_success_rate":
         raise ValueError(f"tag: a ledger holds only 'eval/train_success_rate', not {tag!r}; read runs/")
     if not Path(path).is_file():  # read_ledger's empty ledger would be a plot of nothing

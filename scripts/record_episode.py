@@ -1,15 +1,19 @@
 """Record one episode as a GIF or MP4, with the pokes visible and the goal as a ghost.
 
-    MUJOCO_GL=egl python scripts/record_episode.py --env-id PoseAlignCubePlanar-v0 \\
-        --policy scripted --out episode.gif
-    MUJOCO_GL=egl python scripts/record_episode.py --env-id PoseAlign6D-v0 --policy random --out episode.mp4
+    python scripts/record_episode.py --env-id PoseAlignCubePlanar-v0 --policy scripted --out episode.gif
+    python scripts/record_episode.py --env-id PoseAlign6D-v0 --policy random --out episode.mp4
     # a trained agent's deterministic (evaluation) policy, on the task and object of your choice
-    MUJOCO_GL=egl python scripts/record_episode.py --policy runs/<run>/hacman.cleanrl_model \
+    python scripts/record_episode.py --policy runs/<run>/hacman.cleanrl_model \\
         --split unseen_category --object tape_00 --seed 100000 --out tape.gif
+
+On a Linux machine without a display, rendering uses EGL (or OSMesa) unless ``MUJOCO_GL``
+says otherwise (``nonprehensile_gym`` chooses it when imported).
 
 Frames: the scene after reset, then for each step the frames rendered DURING the poke
 (``render_poke_fps`` frames per simulated second: approach, pushes, retreat, settling),
-then the scene after it. The video plays ``--speed`` times faster than simulated time.
+then the scene after it, from the render camera (``rendering.RENDER_VIEW``: the whole bin
+floor). The video plays ``--speed`` times faster than simulated time. The frame count printed
+is the file's: a GIF merges identical consecutive frames (their display times add up).
 Recording does not change the episode (tested). A trained policy (``--policy PATH`` of any hybrid
 agent's ``--save-model`` file) acts as in the agent's own evaluation, on the task, point count and
 camera it was trained with: seed 100000 + k and ``--object`` give evaluation episode k (tested).
@@ -18,7 +22,6 @@ camera it was trained with: seed 100000 + k and ``--object`` give evaluation epi
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -26,7 +29,7 @@ import numpy as np
 
 import nonprehensile_gym  # noqa: F401  (registers the ids)
 from nonprehensile_gym.policies import planar_push_policy
-from nonprehensile_gym.rendering import save_video
+from nonprehensile_gym.rendering import DEFAULT_SIZE, save_video, video_frame_count
 
 POLICIES = ("scripted", "random")
 TD3_AGENTS = ("hacman", "hybrid_diff_td3", "hybrid_con_td3")  # their location is the critic's argmax
@@ -38,8 +41,8 @@ def trained_policy(path: str | Path):
     action its evaluation takes (deterministic), and the task and env arguments it was trained with."""
     import torch
 
-    sys.path.append(str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from _scripts import build_actor, load_agent, saved_args
+    from benchmarks.common import build_actor, load_agent, saved_args
+    from nonprehensile_rl.envs import env_kwargs, to_tensor
 
     path = Path(path)
     name = path.name.split(".")[0]
@@ -54,14 +57,14 @@ def trained_policy(path: str | Path):
 
     @torch.no_grad()
     def policy(obs: dict) -> dict:
-        points, flow = module.to_tensor(obs, "cpu")
+        points, flow = to_tensor(obs, "cpu")
         if name in TD3_AGENTS:
             location, motion = module.act(actor, qf, points[None], flow[None], args, None)
         else:
             location, motion = module.act(actor, points[None], flow[None], args, deterministic=True)
         return {"location": int(location[0]), "motion": motion[0]}
 
-    return policy, args.env_id, module.env_kwargs(args)
+    return policy, args.env_id, env_kwargs(args)
 
 
 def record(
@@ -105,7 +108,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fps", type=float, default=10.0, help="frames per simulated second during a poke")
     parser.add_argument("--speed", type=float, default=2.0, help="playback speed-up over simulated time")
-    parser.add_argument("--size", type=int, nargs=2, default=(240, 320), metavar=("H", "W"))
+    parser.add_argument("--size", type=int, nargs=2, default=DEFAULT_SIZE, metavar=("H", "W"),
+                        help="frame height and width, px (at most 480 640)")  # fmt: skip
     parser.add_argument("--object-set", default=None, help="e.g. housekeep44 (default: the id's)")
     args = parser.parse_args()
     policy, env_id, kwargs = args.policy, "PoseAlignCubePlanar-v0", {}
@@ -120,8 +124,8 @@ def main() -> None:
         kwargs["split"] = args.split
     frames, info = record(env_id, policy, args.seed, args.fps, tuple(args.size), args.object, **kwargs)
     path = save_video(frames, args.out, fps=args.fps * args.speed)
-    print(f"{path}: {len(frames)} frames; {info['object']}, success {info['is_success']}, "
-          f"final distance {info['distance'] * 100:.1f} cm")
+    print(f"{path}: {video_frame_count(path)} frames ({len(frames)} rendered); {info['object']}, "
+          f"success {info['is_success']}, final distance {info['distance'] * 100:.1f} cm")
 
 
 if __name__ == "__main__":

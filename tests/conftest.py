@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -17,10 +16,16 @@ import pytest
 
 from nonprehensile_gym.objects import available_sets, load_object_set
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+SHARED_HOUSEKEEP = (
+    Path(os.environ["NONPREHENSILE_GYM_HOUSEKEEP_SOURCE"]) if os.environ.get("NONPREHENSILE_GYM_HOUSEKEEP_SOURCE") else None
+)
+"""The scanned source folder (meshes/, collision/, manifest.json) that ``build-housekeep44 --source DIR``
+writes, named by $NONPREHENSILE_GYM_HOUSEKEEP_SOURCE; None where the variable is unset."""
 
-SHARED_HOUSEKEEP = Path(__file__).resolve().parents[2] / "shared" / "housekeep44"
-"""The scanned source set beside the checkout (read-only), if this machine has it."""
+BUILD_HOUSEKEEP = (
+    "python -m nonprehensile_gym.objects build-housekeep44 --hacman HACMAN_CHECKOUT --hacmanpp HACMANPP_CHECKOUT"
+    " --source DIR (see docs/object_sets.md)"
+)
 
 SET_NAMES = ("procedural44", "housekeep44")
 
@@ -28,8 +33,8 @@ SET_NAMES = ("procedural44", "housekeep44")
 def require_set(name: str):
     if name not in available_sets():
         pytest.skip(
-            f"object set {name!r} is not imported; run: python -m nonprehensile_gym.objects import "
-            f"{SHARED_HOUSEKEEP} (or set NONPREHENSILE_GYM_OBJECT_SETS to the folder holding it)"
+            f"object set {name!r} is not imported; build it with: {BUILD_HOUSEKEEP} "
+            f"(or set NONPREHENSILE_GYM_OBJECT_SETS to the folder holding it)"
         )
     return load_object_set(name)
 
@@ -46,8 +51,9 @@ def procedural44():
 
 @pytest.fixture(scope="session")
 def housekeep_source() -> Path:
-    if not (SHARED_HOUSEKEEP / "manifest.json").is_file():
-        pytest.skip(f"the scanned source set is not at {SHARED_HOUSEKEEP}")
+    if SHARED_HOUSEKEEP is None or not (SHARED_HOUSEKEEP / "manifest.json").is_file():
+        pytest.skip(f"no scanned source folder: write one with {BUILD_HOUSEKEEP}, "
+                    f"then set NONPREHENSILE_GYM_HOUSEKEEP_SOURCE=DIR (now: {SHARED_HOUSEKEEP})")
     return SHARED_HOUSEKEEP
 
 
@@ -85,10 +91,9 @@ class CorruptAtStep(gym.Wrapper):
         return self.env.step(action)
 
 
-# The single-file agents and the benchmarks are scripts, not a package: tests load them by path with
-# the benchmarks' own loader (appended, so that no benchmark file shadows an installed module).
-sys.path.append(str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from _scripts import build_actor, load_agent, load_script  # noqa: E402, F401  (re-exported to the tests)
+# The agents are importable from the checkout (`agents.<name>`, pyproject's pytest pythonpath); the
+# benchmarks' loader validates a name against the files in agents/.
+from benchmarks.common import build_actor, load_agent  # noqa: E402, F401  (re-exported to the tests)
 
 AGENT_TEST_POINTS = 64
 """Object points (and background points) of the agents' CPU test setting."""

@@ -1,7 +1,6 @@
 """The promises of agents/diffsac.py: DiffSAC (a K-step diffusion actor in SAC) and its Gaussian switch.
 
-The agent file is a single-file script, not a package: it is imported here by path. Every test
-runs on CPU with tiny widths; the end-to-end ones on InvertedPendulum-v5, whose random episodes
+Every test runs on CPU with tiny widths; the end-to-end ones on InvertedPendulum-v5, whose random episodes
 end by termination within a few steps (so the boundary rule is exercised).
 """
 
@@ -264,6 +263,7 @@ def test_buffer_skips_the_reset_step_and_stores_termination_but_not_truncation()
     assert np.all(rb.terminations[: len(rb)][~at_end] == 0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", ["diffusion", "gaussian"])
 def test_temperature_loss_is_cleanrls_on_alpha_with_target_minus_a(policy, tmp_path, monkeypatch):
     """Inside train(): alpha_loss = -alpha (log pi + target) with alpha itself (not log alpha) at its
@@ -281,6 +281,7 @@ def test_temperature_loss_is_cleanrls_on_alpha_with_target_minus_a(policy, tmp_p
 
 
 # ----------------------------------------------------------------------------------- end to end
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", ["diffusion", "gaussian"])
 def test_trains_saves_resumes_reloads_and_evaluates(policy, tmp_path, monkeypatch):
     """A run with a checkpoint at step 200; a second run resumed from that checkpoint continues with
@@ -312,6 +313,7 @@ def test_trains_saves_resumes_reloads_and_evaluates(policy, tmp_path, monkeypatc
     assert again["eval"][0][1] == full["eval"][-1][1]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", ["diffusion", "gaussian"])
 def test_same_seed_gives_identical_first_losses(policy, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)

@@ -1,9 +1,9 @@
 """The diffusion and consistency agents' promises: agents/diff_hysac.py (Diff-HySAC),
 agents/con_hysac.py (Con-HySAC), agents/hybrid_diff_td3.py and agents/hybrid_con_td3.py.
 
-The agent files are single-file scripts, not a package: they are imported here by path. Every
-test runs on CPU; the end-to-end ones with the tiny network, 64 + 64 points and 64 x 64 cameras on
-the cube task. The math tests check each pitfall of REFERENCE.md section 3 on the policy modules.
+Every test runs on CPU; the end-to-end ones with the tiny network, 64 + 64 points and 64 x 64
+cameras on the cube task. The math tests check each known pitfall of diffusion and consistency
+policies in max-entropy RL (docs/reference.md) on the policy modules.
 """
 
 from __future__ import annotations
@@ -25,6 +25,8 @@ from conftest import (
 )
 
 import nonprehensile_gym  # noqa: F401
+from nonprehensile_rl.blocks import Mish
+from nonprehensile_rl.cli import parse_args
 
 diff_hysac, con_hysac = load_agent("diff_hysac"), load_agent("con_hysac")
 diff_td3, con_td3 = load_agent("hybrid_diff_td3"), load_agent("hybrid_con_td3")
@@ -32,8 +34,6 @@ hysac = load_agent("hysac")
 NAMES = ["diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3"]
 N = AGENT_TEST_POINTS  # the test setting of conftest.small_args
 F_DIM = 64  # the tiny backbone's feature width: the policy-module tests use the agents' own modules
-
-
 
 
 def diffusion(K=5, learn_std=True, seed=0):
@@ -72,33 +72,6 @@ def explicit_log_density(trace):
         (-0.5 * ((x - mean) / std) ** 2 - std.log() - 0.5 * math.log(2 * math.pi)).sum(-1)
         for x, mean, std in zip(trace["x"][1:], trace["mean"], trace["std"])
     )
-
-
-# ----------------------------------------------------------------------------------- the chains' Mish
-@pytest.mark.parametrize("name", NAMES)
-def test_mish_is_nn_mish_in_value_and_gradient(name):
-    """The chains' MishFunction (one exp, derivative formed in the forward) is nn.Mish to float32
-    rounding, values and gradients, over the range a layer sees and past the clamp at 20 (where
-    mish(x) = x and its slope 1); in bf16 (autocast) it rounds once, as nn.Mish does; under no_grad
-    it keeps nothing for a backward. gradcheck in float64 checks the hand-written derivative."""
-    agent = load_agent(name)
-    torch.manual_seed(0)
-    x = torch.cat([torch.randn(4000) * 4, torch.tensor([-200.0, -30.0, -1.19, 0.0, 19.9, 20.0, 20.1, 50.0, 1e4])])
-    a, b = x.clone().requires_grad_(True), x.clone().requires_grad_(True)
-    ya, yb = agent.Mish()(a), torch.nn.Mish()(b)
-    torch.testing.assert_close(ya, yb, rtol=2e-6, atol=2e-6)
-    grad = torch.randn_like(x)
-    ya.backward(grad), yb.backward(grad)
-    torch.testing.assert_close(a.grad, b.grad, rtol=1e-5, atol=2e-5)
-    assert torch.equal(ya[-4:].detach(), x[-4:]) and torch.equal(a.grad[-3:], grad[-3:])  # x > 20: the identity
-    assert torch.autograd.gradcheck(agent.Mish(), (torch.randn(64, dtype=torch.float64) * 4).requires_grad_())
-    h = x[:-1].bfloat16()  # bf16 in, bf16 out, the float32 result rounded once
-    assert agent.Mish()(h).dtype == torch.bfloat16
-    torch.testing.assert_close(agent.Mish()(h), torch.nn.Mish()(h), rtol=8e-3, atol=1e-5)
-    with torch.no_grad():  # no graph, and no slope computed for it (an input that requires grad too)
-        y = agent.Mish()(a)
-    assert y.grad_fn is None and torch.equal(y, ya.detach())
-    assert not list(agent.Mish().parameters())  # so the swap for nn.Mish keeps every saved model's state_dict
 
 
 # ----------------------------------------------------------------------------------- the VP schedule
@@ -382,10 +355,11 @@ def test_two_step_consistency_sampler_renoises_with_sqrt_tau2_minus_sigma_min2()
     assert trace["x"][0].std().item() == pytest.approx(80.0, rel=0.02)  # x = sigma_max z at the start
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_the_actor_gradient_is_clipped_to_actor_grad_clip(name, tmp_path, monkeypatch):
     """Inside train(): every actor update clips the gradient norm of the actor's parameters to
-    --actor-grad-clip (default 1.0, REFERENCE.md: 1-2 for a chain; pinned in test_agents.py). A short
+    --actor-grad-clip (default 1.0, Diffusion-QL: 1-2 for a chain; pinned in test_agents.py). A short
     run's norms are ~0.02-0.04, so the clip is set to 0.01 here to see it act."""
     agent = load_agent(name)
     monkeypatch.chdir(tmp_path)
@@ -491,6 +465,7 @@ def test_diff_hysac_objective_is_hysacs_with_the_chain_estimator():
 
 
 # ----------------------------------------------------------------------------------- end to end
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_trains_saves_resumes_reloads_and_evaluates(name, tmp_path, monkeypatch):
     """A run with a checkpoint at step 100; a second run resumed from that checkpoint continues
@@ -510,6 +485,7 @@ def test_trains_saves_resumes_reloads_and_evaluates(name, tmp_path, monkeypatch)
     assert again["eval"][0][1]["train"]["distance"] == results["train"]["distance"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_same_seed_gives_identical_first_losses(name, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
@@ -525,8 +501,7 @@ def test_args_follow_part_one_and_the_cpu_preset(name):
     sibling_fields = {f.name for f in dataclasses.fields(sibling.Args)}
     steps = "diffusion_steps" if "diff" in name else "consistency_steps"
     assert sibling_fields <= fields and {steps, "actor_grad_clip"} <= fields
-    assert agent.PRESETS == sibling.PRESETS
-    paper = agent.parse_args([])
+    paper = parse_args(agent.Args, [])
     assert (
         paper.policy_lr,
         paper.batch_size,
@@ -543,21 +518,21 @@ def test_args_follow_part_one_and_the_cpu_preset(name):
         "PoseAlign6D-v0",
     )
     assert getattr(paper, steps) == (5 if "diff" in name else 2)
-    cpu = agent.parse_args(["--preset", "cpu", f"--{steps.replace('_', '-')}", "1"])
+    cpu = parse_args(agent.Args, ["--preset", "cpu", f"--{steps.replace('_', '-')}", "1"])
     assert cpu.net == "tiny" and cpu.num_points == 200 and getattr(cpu, steps) == 1
 
 
 @pytest.mark.parametrize("agent", [diff_hysac, con_hysac, diff_td3, con_td3],
                          ids=["diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3"])  # fmt: skip
 def test_paper_noise_predictor_is_diffusion_qls(agent):
-    """REFERENCE.md: the noise predictor as Diffusion-QL, a sinusoidal step embedding 16 -> 32 -> 16,
+    """The noise predictor as Diffusion-QL's, a sinusoidal step embedding 16 -> 32 -> 16,
     then 3 x 256 Mish (the paper preset), on [a^k, emb(k), the point's 128-d feature]."""
     motion = agent.Actor("paper", N).motion
     emb = [m for m in motion.time_mlp if isinstance(m, torch.nn.Linear)]
     assert [(m.in_features, m.out_features) for m in emb] == [(16, 32), (32, 16)]
-    assert motion.time_mlp[0].dim == 16 and isinstance(motion.time_mlp[2], agent.Mish)  # nn.Mish's function
+    assert motion.time_mlp[0].dim == 16 and isinstance(motion.time_mlp[2], Mish)  # nn.Mish's function
     assert (motion.cond.in_features, motion.inp_x.in_features, motion.inp_t.in_features) == (128, 3, 16)
     hidden = [motion.cond.out_features] + [m.out_features for m in motion.mid if isinstance(m, torch.nn.Linear)]
     assert hidden == [256, 256, 256]
-    assert sum(isinstance(m, agent.Mish) for m in motion.mid) == 3
+    assert sum(isinstance(m, Mish) for m in motion.mid) == 3
     assert motion.out.in_features == 256

@@ -96,6 +96,7 @@ def test_reset_with_a_seed_after_any_history_reproduces_the_episode(reference_di
 NOISY = {"goal": "6d", "depth_noise": {"depth_std": 0.002, "dropout": 0.1}, "include_normals": True}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kwargs", [{"goal": "6d"}, NOISY], ids=["clean", "noisy_with_normals"])
 def test_episodes_are_identical_across_processes(kwargs):
     """Fresh interpreters with different hash seeds (set iteration order, str hashes) give this
@@ -131,3 +132,50 @@ def test_rendering_never_changes_the_simulation(reference_digest, gl_available):
     frame = env.render()
     assert frame.shape == (96, 128, 3) and frame.dtype == np.uint8 and frame.std() > 0
     assert digest(transcript) == reference_digest
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("goal", ["6d", "planar"])
+def test_a_snapshot_restored_in_a_fresh_process_continues_the_episode_bit_for_bit(goal):
+    """``snapshot()`` mid-episode, ``restore`` in another interpreter's env: the next steps (and the
+    next episode, through the env's own generator) give every byte the original env gives; the
+    snapshot holds what the last step left in mjData (positions, contacts, constraint forces),
+    not only the integration state."""
+    import pickle
+
+    kwargs = dict(goal=goal, num_points=64, camera_resolution=64)
+    actions = fixed_actions(64, 16)
+    env = PoseAlign6DEnv(**kwargs)
+    env.reset(seed=SEED)
+    for action in actions[:3]:
+        env.step(action)
+    snapshot = pickle.dumps(env.snapshot())
+    data = env.task.physics.raw_data
+    derived = {k: getattr(data, k).copy() for k in ("xpos", "qacc", "efc_force", "qacc_warmstart")}
+
+    def continuation(env) -> list:
+        out = []
+        for action in actions[3:]:
+            if env._needs_reset:
+                out.append(env.reset())
+            else:
+                out.append(env.step(action))
+        return out
+
+    expected = digest(continuation(env))
+    restored = PoseAlign6DEnv(**kwargs)
+    restored.restore(pickle.loads(snapshot))
+    again = restored.task.physics.raw_data
+    assert all(np.array_equal(getattr(again, k), v) for k, v in derived.items())
+    assert digest(continuation(restored)) == expected
+    code = (
+        "import pickle, sys; sys.path.insert(0, %r)\n"
+        "from test_determinism import PoseAlign6DEnv, digest, fixed_actions\n"
+        "env = PoseAlign6DEnv(**%r); env.restore(pickle.loads(sys.stdin.buffer.read()))\n"
+        "out = []\n"
+        "for a in fixed_actions(64, 16)[3:]:\n"
+        "    out.append(env.reset() if env._needs_reset else env.step(a))\n"
+        "print(digest(out))\n"
+    ) % (str(Path(__file__).parent), kwargs)
+    child = subprocess.run([sys.executable, "-c", code], input=snapshot, capture_output=True, check=True)
+    assert child.stdout.decode().strip().splitlines()[-1] == expected

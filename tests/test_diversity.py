@@ -1,6 +1,6 @@
-"""benchmarks/diversity.py: its measures on cases whose answer is known, and an end-to-end run on
-untrained tiny actors of the three max-entropy agents (the figures of trained ones are in the
-README)."""
+"""experiments/diversity.py and experiments/chain_noise.py: their measures on cases whose answer is
+known, and end-to-end runs on untrained tiny actors of the max-entropy agents (the figures of
+trained ones are in the committed ledgers, docs/results/)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from conftest import build_actor, load_agent, load_script, small_args
+from conftest import build_actor, load_agent, small_args
 
+from agents import diff_hysac, hysac
+from experiments import chain_noise, diversity
 from nonprehensile_gym.geometry import yaw_quaternion
-
-diversity, chain_noise = load_script("benchmarks/diversity.py"), load_script("benchmarks/chain_noise.py")
+from nonprehensile_rl.envs import env_kwargs
 
 
 def test_mean_shift_counts_separated_blobs():
@@ -69,7 +70,6 @@ def test_knn_entropy_recovers_known_entropies(draw, entropy, tolerance):
 def test_knn_entropy_agrees_with_hysacs_exact_tanh_gaussian_entropy():
     """On a tanh-Gaussian, whose log-density HySAC computes exactly, -mean log pi and the
     density-free estimate agree: the two columns of the table measure the same thing there."""
-    hysac = load_agent("hysac")
     torch.manual_seed(0)
     mean, log_std = torch.tensor([0.3, -0.5, 0.0]), torch.tensor([-1.0, -1.5, -0.7])
     motion, log_prob = hysac.sample_motion(mean.expand(3000, 3), log_std.expand(3000, 3))
@@ -117,7 +117,7 @@ def test_end_to_end_on_untrained_actors(tmp_path, capsys):
 
 
 def test_chain_noise_runs_on_untrained_chains(tmp_path, capsys):
-    """benchmarks/chain_noise.py end to end on untrained tiny Diff-HySAC and Con-HySAC actors: every
+    """experiments/chain_noise.py end to end on untrained tiny Diff-HySAC and Con-HySAC actors: every
     step's std within [min_std, 1], finite entropies; it refuses a Gaussian HySAC model by name."""
     models = {}
     for name in diversity.AGENTS:
@@ -130,7 +130,7 @@ def test_chain_noise_runs_on_untrained_chains(tmp_path, capsys):
         models[name] = str(path)
     for name in ("diff_hysac", "con_hysac"):
         policy = diversity.load_policy(models[name])
-        env = gym.make(policy[2].env_id, **policy[1].env_kwargs(policy[2]))
+        env = gym.make(policy[2].env_id, **env_kwargs(policy[2]))
         got = chain_noise.state_noise(policy, env, 0, 32)
         env.close()
         assert all(policy[2].min_std - 1e-6 <= s <= 1.0 + 1e-6 for s in got["step_std"])
@@ -143,7 +143,7 @@ def test_chain_noise_runs_on_untrained_chains(tmp_path, capsys):
         with torch.no_grad():
             out.weight.zero_()
             out.bias[:3] = -3.0 if name == "diff_hysac" else 20.0  # eps_theta / F_theta; the std part left
-        env = gym.make(policy[2].env_id, **policy[1].env_kwargs(policy[2]))
+        env = gym.make(policy[2].env_id, **env_kwargs(policy[2]))
         assert chain_noise.state_noise(policy, env, 0, 8)["at_clip"] == 1.0
         env.close()
     assert chain_noise.main([models["diff_hysac"], models["con_hysac"], "--states", "1", "--samples", "16"]) == 0
@@ -158,7 +158,7 @@ def test_dime_bound_is_exact_for_the_reversed_forward_process():
     q(a^1:K | a^0), the bound is tight, and the DIME estimate equals -log N(a^0; 0, I) chain by chain
     (its mean: the entropy of N(0, I_3), 3/2 log(2 pi e)). A chain with narrower steps reads lower."""
     K = 5
-    alpha_bars = load_agent("diff_hysac").vp_schedule(K)["alpha_bars"]
+    alpha_bars = diff_hysac.vp_schedule(K)["alpha_bars"]
     alphas = alpha_bars / torch.cat([torch.ones(1), alpha_bars[:-1]])
     motion = type("Motion", (), {"alpha_bars": alpha_bars})
 

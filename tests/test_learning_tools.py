@@ -1,6 +1,8 @@
-"""The learning benchmark's bookkeeping (benchmarks/learning.py, scripts/plot_curves.py): which run
-folders count and how many evaluation episodes a task gets; and that the speed benchmark's short
-training samples (benchmarks/agent_speed.py) stay out of the project's runs/."""
+"""The learning benchmark's bookkeeping (benchmarks/learning.py, benchmarks/final_eval.py,
+scripts/plot_curves.py, the ledgers of benchmarks/common.py): which run folders count and how many
+evaluation episodes a task gets; that the speed benchmark's short training samples
+(benchmarks/agent_speed.py) stay out of the project's runs/; that the tools which read a saved model
+(scripts/record_episode.py, experiments/face_changes.py) replay the agent's own evaluation."""
 
 from __future__ import annotations
 
@@ -10,9 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import load_agent, load_script, small_args
+from conftest import load_agent, small_args
 
-plot_curves, learning = load_script("scripts/plot_curves.py"), load_script("benchmarks/learning.py")
+from agents import hacman, hysac
+from benchmarks import agent_speed, final_eval, learning
+from benchmarks.common import read_ledger, write_ledger
+from experiments import face_changes as face
+from scripts import plot_curves, record_episode
 
 
 def write_run(folder: Path, values: list[float], first_step: int = 5000, bf16: bool = True, threads: int = 1):
@@ -81,10 +87,9 @@ def test_the_ledger_keeps_finished_runs_whose_folders_are_gone_and_plots_like_th
 
 
 def test_a_ledger_is_written_a_run_per_line_and_read_back_for_its_task_only(tmp_path):
-    """benchmarks/_scripts.py's ledger format, shared by learning.py and final_eval.py: what is
+    """benchmarks/common.py's ledger format, shared by learning.py and final_eval.py: what is
     written reads back equal, each run is one line (a diff names the runs), an absent file is an
     empty ledger, and another task's file is a ValueError naming env_id."""
-    read_ledger, write_ledger = learning.read_ledger, learning.write_ledger
     path = tmp_path / "results" / "learning_Env-v0.json"
     assert read_ledger(path, "Env-v0") == {"env_id": "Env-v0", "runs": []}
     write_ledger(path, {"env_id": "Env-v0", "runs": []})
@@ -154,24 +159,23 @@ def test_markdown_table_rows():
 def test_speed_samples_do_not_write_into_runs(tmp_path, monkeypatch):
     """A speed sample trains in a scratch folder: in runs/ it would become the newest folder of its
     (agent, seed), the one that learning.py --collect reads and that decides what is finished."""
-    agent_speed = load_script("benchmarks/agent_speed.py")
     monkeypatch.chdir(tmp_path)
-    ups = agent_speed.updates_per_second(
-        agent_speed.load_agent("hacman"), "tiny", 32, 8, False, 4, 1, False, policy_frequency=2
-    )
+    ups = agent_speed.updates_per_second(hacman, "tiny", 32, 8, False, 4, 1, False, policy_frequency=2)
     assert ups > 0 and not (tmp_path / "runs").exists() and Path.cwd() == tmp_path
 
 
-def test_script_loader_serves_one_module_per_file_and_names_bad_input():
-    """benchmarks/_scripts.py: a second load is the same module (one Args class per agent), an
-    unknown agent is a ValueError that lists the agents, a missing script a FileNotFoundError."""
-    assert load_agent("hysac") is load_agent("hysac") is load_script("agents/hysac.py")
-    with pytest.raises(ValueError, match=r"agent: 'sac' is not one of \(.*'diff_hysac'.*'hysac'"):
+def test_agent_loader_imports_the_agent_module_and_names_bad_input():
+    """benchmarks/common.py's load_agent: the module ``agents.<name>``, the one ``from agents import``
+    gives (one Args class per agent); an unknown agent is a ValueError that lists the agent files of
+    agents/ (not the package's __init__), one the caller does not allow a ValueError too."""
+    assert load_agent("hysac") is load_agent("hysac") is hysac
+    with pytest.raises(ValueError, match=r"agent: 'sac' is not one of \(.*'diff_hysac'.*'hysac'") as bad:
         load_agent("sac")
+    assert "__init__" not in str(bad.value) and "'diffsac'" in str(bad.value)
+    with pytest.raises(ValueError, match=r"agent: '__init__' is not one of"):
+        load_agent("__init__")
     with pytest.raises(ValueError, match=r"is not one of \('hysac',\)"):
         load_agent("hacman", allowed=("hysac",))
-    with pytest.raises(FileNotFoundError, match="path: no Python script"):
-        load_script("agents/no_such_agent.py")
 
 
 def test_agent_summary_reads_the_first_step_at_the_bar_and_the_peak(tmp_path):
@@ -222,7 +226,6 @@ def tiny_model(tmp_path_factory):
 def test_wilson_interval_known_values_and_bad_input():
     """benchmarks/final_eval.py's 95 % interval: the textbook Wilson values (Brown, Cai and DasGupta
     2001), inside [0, 1] and non-empty at 0 and n successes; bad counts name the argument."""
-    final_eval = load_script("benchmarks/final_eval.py")
     for (k, n), (lo, hi) in {
         (9, 10): (0.5958, 0.9821),
         (17, 20): (0.6396, 0.9476),
@@ -237,10 +240,10 @@ def test_wilson_interval_known_values_and_bad_input():
         final_eval.wilson_interval(11, 10)
 
 
+@pytest.mark.slow
 def test_final_eval_is_the_agents_own_eval_only_and_writes_nothing_into_runs(tmp_path, monkeypatch, tiny_model):
     """A saved model evaluated by final_eval.py gives, episode for episode, what the agent's own
     --load-model --eval-only gives, from a scratch folder (no runs/ in the working folder)."""
-    final_eval = load_script("benchmarks/final_eval.py")
     agent, model = load_agent("hacman"), tiny_model("hacman")
     monkeypatch.chdir(tmp_path)
     got = final_eval.evaluate_model("hacman", model, episodes=3, threads=1)
@@ -266,6 +269,7 @@ def test_plot_curves_prints_the_right_end_over_the_seeds_there_and_writes_the_pn
     assert out.is_file() and out.stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_final_eval_records_its_episodes_and_pools_a_seed_whose_folder_is_gone(
     tmp_path, monkeypatch, capsys, tiny_model
 ):
@@ -273,7 +277,6 @@ def test_final_eval_records_its_episodes_and_pools_a_seed_whose_folder_is_gone(
     it pools that seed from the recorded episodes, to the same figures, and says so."""
     import shutil
 
-    final_eval = load_script("benchmarks/final_eval.py")
     for module in (final_eval, learning):
         monkeypatch.setattr(module, "ROOT", tmp_path)
     folder = tmp_path / "runs" / "PoseAlignCubePlanar-v0__hacman__1__100"
@@ -301,7 +304,6 @@ def test_final_eval_records_its_episodes_and_pools_a_seed_whose_folder_is_gone(
 
 def test_final_eval_category_rates_pool_seeds_per_category():
     """An object's category is its name without the instance number; seeds pool per agent."""
-    final_eval = load_script("benchmarks/final_eval.py")
     runs = [
         {"agent": "hacman", "precision": "bf16", "splits": {"train": {"success": [1.0, 0.0, 1.0], "objects": ["mug_00", "mug_01", "bowl_00"]}}},
         {"agent": "hacman", "precision": "bf16", "splits": {"train": {"success": [0.0], "objects": ["bowl_00"]}}},
@@ -313,13 +315,13 @@ def test_final_eval_category_rates_pool_seeds_per_category():
     }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["hacman", "hysac"])  # a critic's location and an actor's
 def test_a_recorded_trained_episode_is_the_agents_own_evaluation_episode(
     name, tmp_path, monkeypatch, gl_available, tiny_model
 ):
     """scripts/record_episode.py --policy MODEL: seed 100000 and the object give the agent's own first
     evaluation episode (its final distance to the bit), on the env arguments the model was trained with."""
-    record_episode = load_script("scripts/record_episode.py")
     agent, model = load_agent(name), tiny_model(name)
     monkeypatch.chdir(tmp_path)
     ((_, own),) = agent.train(small_args(agent, load_model=str(model), eval_only=True, eval_episodes=1))["eval"]
@@ -332,11 +334,11 @@ def test_a_recorded_trained_episode_is_the_agents_own_evaluation_episode(
         record_episode.record(env_id, "greedy", 0, 5.0, (24, 32))
 
 
+@pytest.mark.slow
 def test_face_angle_and_a_replay_that_is_the_agents_own_evaluation(tmp_path, monkeypatch, tiny_model):
-    """benchmarks/face_changes.py: the angle between up directions in the object frame (0 for the
+    """experiments/face_changes.py: the angle between up directions in the object frame (0 for the
     goal's own pose, 90 deg for a quarter turn about x, 180 upside down, not changed by a turn about
     the vertical); its replay of evaluation episodes has the agent's own successes and distances."""
-    face = load_script("benchmarks/face_changes.py")
     goal = [0.1, 0.0, 0.02, 1.0, 0.0, 0.0, 0.0]
     c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)  # half angles of quarter turns
     assert face.face_angle(goal, goal) == pytest.approx(0.0, abs=1e-6)

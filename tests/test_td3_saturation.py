@@ -1,4 +1,4 @@
-"""benchmarks/td3_saturation.py: it reads untrained tiny TD3 actors as unsaturated, an actor driven
+"""experiments/td3_saturation.py: it reads untrained tiny TD3 actors as unsaturated, an actor driven
 past the bounds as saturated, and refuses models of other agents by name."""
 
 from __future__ import annotations
@@ -8,9 +8,11 @@ from pathlib import Path
 import gymnasium as gym
 import pytest
 import torch
-from conftest import load_agent, load_script, small_args
+from conftest import load_agent, small_args
 
-td3_saturation = load_script("benchmarks/td3_saturation.py")
+from experiments import td3_saturation
+from nonprehensile_rl.cli import parse_args
+from nonprehensile_rl.envs import env_kwargs
 
 
 def save_untrained(name: str, folder: Path, saturate: bool = False) -> Path:
@@ -35,7 +37,7 @@ def save_untrained(name: str, folder: Path, saturate: bool = False) -> Path:
 def test_untrained_actors_are_not_saturated_and_a_driven_one_is(tmp_path, capsys):
     for name in td3_saturation.AGENTS:
         policy, _ = td3_saturation.load_td3(save_untrained(name, tmp_path))
-        env = gym.make(policy[2].env_id, **policy[1].env_kwargs(policy[2]))
+        env = gym.make(policy[2].env_id, **env_kwargs(policy[2]))
         got = td3_saturation.state_saturation(policy, env, 0, 8)
         env.close()
         assert got["saturated_all"] < 0.05, name
@@ -43,7 +45,7 @@ def test_untrained_actors_are_not_saturated_and_a_driven_one_is(tmp_path, capsys
         if name != "hacman":
             assert got["start_spread"] > 0, name  # an untrained chain's start moves its motion
     driven, _ = td3_saturation.load_td3(save_untrained("hybrid_diff_td3", tmp_path / "driven", saturate=True))
-    env = gym.make(driven[2].env_id, **driven[1].env_kwargs(driven[2]))
+    env = gym.make(driven[2].env_id, **env_kwargs(driven[2]))
     got = td3_saturation.state_saturation(driven, env, 0, 8)
     env.close()
     assert got["saturated_all"] == 1.0 and got["saturated_best"] == 1.0
@@ -58,9 +60,9 @@ def test_untrained_diffusion_chain_amplifies_its_random_start_into_the_corners()
     sampler (c_skip(80) ~ 4e-5) has no such gain. --preset cpu networks, seed 1, one state."""
     got = {}
     for name in ("hybrid_diff_td3", "hybrid_con_td3"):
-        module = td3_saturation.load_agent(name)
-        policy = td3_saturation.build_td3(name, module, module.parse_args(["--preset", "cpu"]), seed=1)
-        env = gym.make(policy[2].env_id, **module.env_kwargs(policy[2]))
+        module = load_agent(name)
+        policy = td3_saturation.build_td3(name, module, parse_args(module.Args, ["--preset", "cpu"]), seed=1)
+        env = gym.make(policy[2].env_id, **env_kwargs(policy[2]))
         got[name] = td3_saturation.state_saturation(policy, env, 0, 16)
         env.close()
     assert got["hybrid_diff_td3"]["saturated_all"] < 0.05

@@ -1,8 +1,8 @@
-"""Where a diffusion or consistency motion policy's noise goes: does it reach the motion?
+"""Where does a diffusion or consistency motion policy's noise go: does it reach the motion?
 
 The max-entropy agents tune their motion temperature on the chain's log-likelihood of the sampled
 path (per step: / K). That counts every step's noise, also the noise a later step erases. This
-benchmark looks inside trained Diff-HySAC and Con-HySAC models (``--save-model`` files; the agent is
+experiment looks inside trained Diff-HySAC and Con-HySAC models (``--save-model`` files; the agent is
 read from the file name). At the most probable point i* of each of ``--states`` start states
 (``reset(seed=s)``), from ``--samples`` chains it reports:
 
@@ -13,16 +13,16 @@ read from the file name). At the most probable point i* of each of ``--states`` 
 - the agent's own per-step estimate, -mean log pi(path) / K, the quantity tuned to -|A| = -3;
 - at clip: over every object point (one chain each), the share of the last step's mean's axes at the
   x0 clip (|mu_1| = X0_CLIP = 3 pre-tanh): there the mean has zero gradient and only that step's
-  std is trained (the lock that stalled HybridDiff-TD3's first run, README);
-- Diff-HySAC only: DIME's lower bound on H(a0), the estimator REFERENCE.md section 3 names as the
-  alternative: the path's entropy less the part the DDPM forward process q(a^1:K | a^0) explains
+  std is trained (the lock that can stall a chain's motion);
+- Diff-HySAC only: DIME's lower bound on H(a0) (Celik et al., 2025), the alternative estimator: the
+  path's entropy less the part the DDPM forward process q(a^1:K | a^0) explains
   (``dime_bound``). Where it sits close to the kNN H(a0) it reads the motion's entropy, so a
   temperature tuned on it would act on the motion itself.
 
 H(a0) close to H_last means the earlier steps' noise is erased: the motion is only as wide as the
 last step's std.
 
-    python benchmarks/chain_noise.py runs/PoseAlignCubePlanar-v0__diff_hysac__1__*/diff_hysac.cleanrl_model \\
+    python experiments/chain_noise.py runs/PoseAlignCubePlanar-v0__diff_hysac__1__*/diff_hysac.cleanrl_model \\
         runs/PoseAlignCubePlanar-v0__con_hysac__1__*/con_hysac.cleanrl_model
 """
 
@@ -34,9 +34,10 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-from _scripts import load_script
 
-diversity = load_script("benchmarks/diversity.py")
+from experiments import diversity
+from nonprehensile_rl.envs import env_kwargs, to_tensor
+from nonprehensile_rl.pointnet import cloud_geometry
 
 
 def _log_normal(x: torch.Tensor, mean, std) -> torch.Tensor:
@@ -70,10 +71,10 @@ def state_noise(policy, env, seed: int, samples: int) -> dict:
     """The figures above for one start state (reset(seed=seed)), sampling seeded by ``seed``."""
     name, module, args, actor = policy
     obs, _ = env.reset(seed=seed)
-    points, flow = module.to_tensor({k: v[None] for k, v in obs.items()}, "cpu")
+    points, flow = to_tensor({k: v[None] for k, v in obs.items()}, "cpu")
     torch.manual_seed(seed)
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
-        logits, features = actor(points, flow, module.geometry(points, args.num_points, args.net))
+        logits, features = actor(points, flow, cloud_geometry(points, args.num_points, args.net))
         best = int(logits[0].float().argmax())  # the policy's most probable point i*
         feature = features[0, best].expand(samples, features.shape[-1])
         motion, log_prob, trace = actor.motion.chain(feature, False, trace=True)
@@ -107,10 +108,10 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|---|---|")
     for path in a.models:
         policy = diversity.load_policy(path)
-        name, module, args, _ = policy
+        name, _, args, _ = policy
         if name not in ("diff_hysac", "con_hysac"):
             raise ValueError(f"models: a diff_hysac or con_hysac model file, got {name} ({path})")
-        env = gym.make(args.env_id, **module.env_kwargs(args))
+        env = gym.make(args.env_id, **env_kwargs(args))
         per_state = [state_noise(policy, env, s, a.samples) for s in range(a.states)]
         env.close()
         mean = {k: np.mean([m[k] for m in per_state], axis=0) for k in per_state[0]}

@@ -1,92 +1,71 @@
-"""Load the project's scripts (``agents/*.py``, ``benchmarks/*.py``, ``scripts/*.py``) as modules.
+"""What the benchmarks and experiments share: the agents' loader and order, a saved model's actor
+and arguments, a scratch folder, the committed ledgers' file format and the CPU's name.
 
-The reference agents are single files run as scripts (CleanRL style), not a package, so the
-benchmarks and the tests that reuse their networks and update code import them by path. This is
-the one loader they share (the benchmarks as ``from _scripts import load_agent``: a benchmark run
-as ``python benchmarks/x.py`` has ``benchmarks/`` on its path; ``tests/conftest.py`` puts it there
-for the tests).
+A benchmark imports it as ``from benchmarks.common import load_agent``, an agent as ``from agents
+import hysac``: the project's editable install (``pip install -e .``) puts the checkout on
+``sys.path``, so ``benchmarks``, ``experiments``, ``scripts`` and ``agents`` are packages there
+also for a file run as ``python benchmarks/x.py`` (the tests have them from pytest's
+``pythonpath``).
 
-Each file is executed once per process and kept in ``sys.modules`` under one name (``agent_hysac``,
-``bench_diversity``, ``script_plot_curves``): two copies of an agent would hold two different
-``Args`` classes and two sets of module globals, and ``dataclasses`` looks a class's module up in
-``sys.modules`` while it builds the class.
-
-It also holds the little the benchmarks share beyond loading: the agents' order, how a saved
-model's arguments are read, a scratch folder, the committed ledgers' file format
-(``read_ledger``, ``write_ledger``) and the name of the CPU that a figure was measured on
-(``cpu_name``).
+- ``load_agent``: an agent module by name, validated against the files in ``agents/``;
+- ``HYBRID_AGENTS``: the agents of the point-cloud tasks, in the order the tables list them;
+- ``build_actor``, ``saved_args``: a fresh actor of an agent, the ``Args`` a model was saved with;
+- ``in_scratch_folder``: where an agent's short run writes its ``runs/`` folder;
+- ``run_key``, ``read_ledger``, ``write_ledger``: the ledgers of ``docs/results/``;
+- ``cpu_name``: the CPU that a figure was measured on.
 """
 
 from __future__ import annotations
 
 import contextlib
-import importlib.util
+import importlib
 import json
 import os
-import sys
 import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from types import ModuleType
 
 ROOT = Path(__file__).resolve().parents[1]
-"""The checkout: the folder holding ``agents/``, ``benchmarks/`` and ``scripts/``."""
-
-_PREFIX = {"agents": "agent_", "benchmarks": "bench_", "scripts": "script_"}
-
-
-def load_script(path: str | Path) -> ModuleType:
-    """The module of the script at ``path`` (relative to the checkout, or absolute), executed on
-    the first call and the same object on every later one."""
-    path = Path(path)
-    path = (path if path.is_absolute() else ROOT / path).resolve()
-    if not path.is_file() or path.suffix != ".py":
-        raise FileNotFoundError(f"path: no Python script at {path}")
-    key = _PREFIX.get(path.parent.name, "") + path.stem
-    if key not in sys.modules:
-        spec = importlib.util.spec_from_file_location(key, path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[key] = module  # before exec: dataclasses look their module up here
-        try:
-            spec.loader.exec_module(module)
-        except BaseException:
-            del sys.modules[key]  # a half-executed module must not be served next time
-            raise
-    return sys.modules[key]
+"""The checkout: the folder holding ``agents/``, ``benchmarks/``, ``experiments/`` and ``scripts/``."""
 
 
 def load_agent(name: str, allowed: Sequence[str] | None = None) -> ModuleType:
-    """The module of ``agents/<name>.py``.
+    """The module ``agents.<name>`` (``agents/<name>.py``), imported as any module is: a second call
+    is the same module.
 
-    allowed: the agents the caller can handle (default: every file in ``agents/``); any other name
-    is a ValueError that lists them.
+    allowed: the agents the caller can handle (default: every agent file in ``agents/``); any other
+    name is a ValueError that lists them.
     """
     if allowed is None:
-        allowed = sorted(p.stem for p in (ROOT / "agents").glob("*.py"))
+        allowed = sorted(p.stem for p in (ROOT / "agents").glob("*.py") if not p.stem.startswith("_"))
     if name not in allowed:
         raise ValueError(f"agent: {name!r} is not one of {tuple(allowed)}")
-    return load_script(ROOT / "agents" / f"{name}.py")
+    return importlib.import_module(f"agents.{name}")
 
 
 HYBRID_AGENTS = ("hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3")
 """The agents of the point-cloud tasks, in the order the benchmarks' tables list them."""
 
 ACTOR_FIELDS = ("diffusion_steps", "consistency_steps", "min_std")
-"""The Args fields an agent file passes to its Actor after (net, N), in this order, where it has them."""
+"""The Args fields an agent passes to its Actor after (net, N), in this order, where it has them."""
 
 
 def build_actor(module: ModuleType, args):
-    """A freshly initialised actor of an agent file, as its ``train()`` builds it: ``Actor(net, N)``,
+    """A freshly initialised actor of an agent, as its ``train()`` builds it: ``Actor(net, N)``,
     then the chain's steps and, for the SAC chains, the std floor (``ACTOR_FIELDS``)."""
     return module.Actor(args.net, args.num_points, *(getattr(args, f) for f in ACTOR_FIELDS if hasattr(args, f)))
 
 
 def saved_args(module: ModuleType, path: str | Path):
     """The ``Args`` that a ``--save-model`` or ``--checkpoint-every`` file of an agent was written with,
-    by the agent's own rule, the one ``--load-model PATH --eval-only`` applies (``with_saved_args``:
-    the saved values, this version's defaults for fields the file lacks, unknown saved fields named
-    and ignored), so that every script reads a model as the agent's own evaluation does."""
-    return module.parse_args(["--load-model", str(path), "--eval-only"])
+    by the agents' own rule, the one ``--load-model PATH --eval-only`` applies
+    (``nonprehensile_rl.cli.with_saved_args``: the saved values, this version's defaults for fields
+    the file lacks, unknown saved fields named and ignored), so that every script reads a model as
+    the agent's own evaluation does."""
+    from nonprehensile_rl.cli import parse_args  # here: it imports torch, which the ledgers' readers need not
+
+    return parse_args(module.Args, ["--load-model", str(path), "--eval-only"])
 
 
 def cpu_name() -> str:
@@ -127,9 +106,7 @@ def in_scratch_folder() -> Iterator[Path]:
 
 def run_key(record: dict) -> tuple[str, int, str]:
     """A ledger record's run: (agent, seed, precision), the same seed in bf16 and in fp32 being two
-    runs (learning.py's records; final_eval.py's add the number of episodes). Every record since
-    2026-12-17 says its precision; the ledgers' earlier records were given theirs then (all bf16:
-    the Xeon's preset)."""
+    runs (learning.py's records; final_eval.py's add the number of episodes)."""
     return record["agent"], record["seed"], record["precision"]
 
 

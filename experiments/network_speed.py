@@ -1,16 +1,13 @@
-"""The agents' fast network path against HACMan's structure as written, timed in one process.
+"""How much faster is the agents' fast network path than HACMan's structure as written?
 
-Issue 8's speed bar came from throwaway prototypes on another machine (a bf16 Xeon): HACMan's
-structure as written gave 0.09 updates/s (paper net, 400 + 400 points) and 2.4/s (tiny, 400 +
-400); the prototypes' fast path 0.8/s and 11.6/s (tiny at 200 + 200), 7-10x faster. Absolute
-rates from one day on one shared VM do not carry to another (README: the same command minutes
-apart differs by up to 2x here), so this benchmark measures the ratio instead, both paths in one
+Absolute update rates measured on one shared machine do not carry to another (nor to the same
+machine at another time), so this experiment measures the ratio instead: both paths timed in one
 process, alternating, on the same batches of real observations:
 
 - **as written**: every backbone call computes its own geometry (farthest-point sampling, ball
   query, kNN) and runs the set-abstraction MLPs on a padded (centres, 64) neighbour grid with a
-  validity mask (``geometry(..., ragged=False)``), the last propagation layer on every row of the
-  cloud; the actor loss back-propagates through the critic's backbone too (plain autograd, as
+  validity mask (``cloud_geometry(..., ragged=False)``), the last propagation layer on every row
+  of the cloud; the actor loss back-propagates through the critic's backbone too (plain autograd, as
   TD3 code does before the critic's gradients are zeroed);
 - **fast**: ``agents/hacman.py``'s own training step: geometry once per batch for s and s',
   shared by all four backbones, ragged neighbourhoods (only the real neighbours), the last layer
@@ -18,16 +15,16 @@ process, alternating, on the same batches of real observations:
   ``no_grad`` in the actor update.
 
 One update: HACMan's critic update (target actor and target critic on s', twin critic at the
-stored location) and, every ``--policy-frequency``-th update (the bar's prototypes: 2), the actor
+stored location) and, every ``--policy-frequency``-th update (default 2), the actor
 update; the optimiser steps included, the replay sampling not (the same for both). Both paths use
 the agent's own modules, losses and optimisers. The fast update is ``agents/hacman.py``'s train()
 step written out again (the agent keeps it inline, CleanRL style, so there is nothing to call);
-tests/test_agents.py proves the two network paths' outputs and gradients equal, and
-tests/test_benchmarks.py that both updates here leave the same losses and weights.
+the tests prove the two network paths' outputs and gradients equal (tests/test_pointnet.py), and
+that both updates here leave the same losses and weights (tests/test_benchmarks.py).
 
-    python benchmarks/network_speed.py                                   # tiny and small, 200 points
-    python benchmarks/network_speed.py --nets paper --points 400 --updates 2 --repeats 2
-    python benchmarks/network_speed.py --precision bf16 --threads 2      # on a CPU with native bf16
+    python experiments/network_speed.py                                   # tiny and small, 200 points
+    python experiments/network_speed.py --nets paper --points 400 --updates 2 --repeats 2
+    python experiments/network_speed.py --precision bf16 --threads 2      # on a CPU with native bf16
 
 Prints per configuration the median CPU ms per update of each path over ``--repeats`` alternations
 and their ratio (as written / fast), with the spread of the per-repeat ratios; the floating-point
@@ -48,12 +45,11 @@ import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn.functional as F
-from _scripts import load_agent
 from torch.utils.flop_counter import FlopCounterMode
 
 import nonprehensile_gym  # noqa: F401  (registers the env ids)
-
-hacman = load_agent("hacman")
+from agents import hacman
+from nonprehensile_rl.pointnet import cloud_geometry
 
 
 def real_batch(env_id: str, num_points: int, batch: int, seed: int):
@@ -91,8 +87,8 @@ class Learner:
         points, flow, location, motion = batch
         next_points, next_flow = next_batch[:2]
         reward, terminated = torch.full((len(points),), -1.0), torch.zeros(len(points))
-        geo = hacman.geometry(points, N, net) if fast else None
-        next_geo = hacman.geometry(next_points, N, net) if fast else None  # None: each call its own, padded
+        geo = cloud_geometry(points, N, net) if fast else None
+        next_geo = cloud_geometry(next_points, N, net) if fast else None  # None: each call its own, padded
         with torch.no_grad(), amp():
             next_motion = hacman.smoothed_target_motion(
                 self.actor_target(next_points, next_flow, next_geo), a.policy_noise, a.noise_clip
@@ -130,8 +126,8 @@ class Learner:
 
 def time_updates(learner, batches, updates: int, policy_frequency: int, fast: bool, amp) -> float:
     """CPU seconds per update over ``updates`` updates (after one untimed warm-up update): the CPU time
-    of this process, all its threads (``time.process_time``). On this shared 2-core machine, with the
-    learning runs beside it, wall time measures the neighbours as much as the code; CPU time does not
+    of this process, all its threads (``time.process_time``). On a shared machine (e.g. beside
+    learning runs) wall time measures the neighbours as much as the code; CPU time does not
     (with one thread it is the wall time the update would take on an idle core)."""
     learner.update(batches[0], batches[1], True, fast, amp)
     t0 = time.process_time()

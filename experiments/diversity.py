@@ -1,7 +1,7 @@
 """How diverse are the learned hybrid policies? The paper's Fig. 2 claim, made quantitative.
 
 The paper argues that a diffusion (or consistency) motion policy represents several ways of
-solving a state where a Gaussian one commits to one. This benchmark measures it on trained
+solving a state where a Gaussian one commits to one. This experiment measures it on trained
 HySAC, Diff-HySAC and Con-HySAC models (``--save-model`` files of ``agents/hysac.py``,
 ``agents/diff_hysac.py``, ``agents/con_hysac.py``; the agent is read from the file name).
 
@@ -36,11 +36,11 @@ distinct push/flip sequences among the successful rollouts, and the number of di
 sequences of contact regions (each poke's contact point named by the octant of the object's
 own frame it lies in), which separates pushes from different sides.
 
-    python benchmarks/diversity.py runs/PoseAlignCubePlanar-v0__hysac__1__*/hysac.cleanrl_model \\
+    python experiments/diversity.py runs/PoseAlignCubePlanar-v0__hysac__1__*/hysac.cleanrl_model \\
         runs/PoseAlignCubePlanar-v0__diff_hysac__1__*/diff_hysac.cleanrl_model --json runs/diversity.json
 
 Stochastic actions come from the agents' own ``act(..., deterministic=False)``; the motion at a
-fixed point from each actor's sampler (the only place the benchmark knows the three actors).
+fixed point from each actor's sampler (the only place the experiment knows the three actors).
 """
 
 from __future__ import annotations
@@ -50,20 +50,22 @@ import json
 import math
 from pathlib import Path
 
-import _scripts
 import gymnasium as gym
 import numpy as np
 import torch
 
 import nonprehensile_gym  # noqa: F401  (registers the env ids)
+from benchmarks import common
 from nonprehensile_gym.geometry import FACE_CHANGE_ANGLE, rotation_matrix, tilt_angle
+from nonprehensile_rl.envs import env_kwargs, to_tensor
+from nonprehensile_rl.pointnet import cloud_geometry
 
 AGENTS = ("hysac", "diff_hysac", "con_hysac")
 
 
 def load_agent(name: str):
-    """The module of ``agents/<name>.py``, one of the three max-entropy agents this benchmark knows."""
-    return _scripts.load_agent(name, allowed=AGENTS)
+    """The module ``agents.<name>``, one of the three max-entropy agents this experiment knows."""
+    return common.load_agent(name, allowed=AGENTS)
 
 
 def load_policy(path: str | Path):
@@ -72,8 +74,8 @@ def load_policy(path: str | Path):
     name = path.name.split(".")[0]
     module = load_agent(name)
     model = torch.load(path, map_location="cpu", weights_only=False)
-    args = _scripts.saved_args(module, path)
-    actor = _scripts.build_actor(module, args)
+    args = common.saved_args(module, path)
+    actor = common.build_actor(module, args)
     actor.load_state_dict(model["actor"])
     return name, module, args, actor.eval()
 
@@ -83,7 +85,7 @@ def actor_outputs(module, args, actor, points, flow) -> tuple:
     """The actor's outputs for points (B, 2N, 3) and flow (B, 2N, 3): out[0] the (B, N) location
     logits, then HySAC's per-point (mean, log_std) or the chains' per-point features."""
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
-        return actor(points, flow, module.geometry(points, args.num_points, args.net))
+        return actor(points, flow, cloud_geometry(points, args.num_points, args.net))
 
 
 @torch.no_grad()
@@ -172,7 +174,7 @@ def contact_octant(contact: np.ndarray, pose: np.ndarray) -> str:
 def state_metrics(policy, env, seed: int, samples: int, bandwidth: float, min_share: float) -> dict:
     name, module, args, actor = policy
     obs, _ = env.reset(seed=seed)
-    points, flow = module.to_tensor({k: v[None] for k, v in obs.items()}, "cpu")
+    points, flow = to_tensor({k: v[None] for k, v in obs.items()}, "cpu")
     n = args.num_points
     out = actor_outputs(module, args, actor, points, flow)
     logits = out[0][0].float()
@@ -208,7 +210,7 @@ def rollouts(policy, env, seed: int, count: int) -> dict:
         obs, info = env.reset(seed=seed)
         seq, reg, done = [], [], False
         while not done:
-            points, flow = module.to_tensor({k: v[None] for k, v in obs.items()}, "cpu")
+            points, flow = to_tensor({k: v[None] for k, v in obs.items()}, "cpu")
             location, motion = module.act(actor, points, flow, args, deterministic=False)
             before = info["object_pose"]
             reg.append(contact_octant(obs["points"][location[0], :3], before))
@@ -256,8 +258,8 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for path in a.models:
         policy = load_policy(path)
-        name, module, args, _ = policy
-        env = gym.make(args.env_id, **module.env_kwargs(args))
+        name, _, args, _ = policy
+        env = gym.make(args.env_id, **env_kwargs(args))
         per_state = [state_metrics(policy, env, s, a.samples, a.bandwidth, a.min_share) for s in range(a.states)]
         mean = {k: float(np.mean([m[k] for m in per_state])) for k in per_state[0]}
         roll = rollouts(policy, env, a.rollout_seed, a.rollouts)

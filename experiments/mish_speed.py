@@ -1,12 +1,13 @@
-"""The chain agents' Mish (``MishFunction``) against ``nn.Mish``: one activation, then whole updates.
+"""How much faster is the chain agents' Mish (``MishFunction``) than ``nn.Mish``, alone and in updates?
 
 The diffusion and consistency motion policies put every point of every sample through a Mish MLP K
 times (the tiny preset: 256 x 200 rows of 128 per step at 200 points). On CPU, ATen's mish evaluates
-exp, log1p and tanh per element, and its backward all three again; the agents' MishFunction needs one
-exp. Both are timed in this process, alternately, so that their ratio is read on one machine state:
+exp, log1p and tanh per element, and its backward all three again; ``nonprehensile_rl.blocks``'s
+MishFunction needs one exp. Both are timed in this process, alternately, so that their ratio is
+read on one machine state: one activation, then whole updates of the agents' own training loop.
 
-    python benchmarks/mish_speed.py                        # activation, then a Diff-HySAC update
-    python benchmarks/mish_speed.py --agents diff_hysac con_hysac hybrid_diff_td3 --updates 16
+    python experiments/mish_speed.py                        # activation, then a Diff-HySAC update
+    python experiments/mish_speed.py --agents diff_hysac con_hysac hybrid_diff_td3 --updates 16
 """
 
 from __future__ import annotations
@@ -18,7 +19,11 @@ import time
 
 import numpy as np
 import torch
-from _scripts import in_scratch_folder, load_agent, load_script
+
+from benchmarks.common import in_scratch_folder, load_agent
+from benchmarks.policy_speed import update_ms
+from nonprehensile_rl.blocks import Mish
+from nonprehensile_rl.cli import parse_args
 
 
 def activation_ms(fn, x: torch.Tensor, backward: bool, repeats: int) -> float:
@@ -47,26 +52,26 @@ def main():
     parser.add_argument("--threads", type=int, default=1)
     a = parser.parse_args()
     torch.set_num_threads(a.threads)
-    agent = load_agent(a.agents[0])
     x = torch.randn(a.rows, a.width, generator=torch.Generator().manual_seed(0)) * 2
     print(f"one Mish on ({a.rows}, {a.width}) float32, {a.threads} thread(s), best of 5 (ms):")
     for backward in (False, True):
         ref = activation_ms(torch.nn.functional.mish, x, backward, 5)
-        own = activation_ms(agent.Mish(), x, backward, 5)
+        own = activation_ms(Mish(), x, backward, 5)
         label = "forward + backward" if backward else "forward"
         print(f"  {label}: nn.Mish {ref:.1f}, MishFunction {own:.1f} ({ref / own:.2f}x)")
     if a.updates <= 0:
         return
-    update_ms = load_script("benchmarks/policy_speed.py").update_ms
     print(f"\nms per update, --preset cpu in float32, {a.updates} updates a run, best of {a.rounds} alternating runs:")
     for name in a.agents:
         agent = load_agent(name)
-        args = agent.parse_args(["--preset", "cpu", "--no-bf16", "--torch-threads", str(a.threads)])
+        args = parse_args(agent.Args, ["--preset", "cpu", "--no-bf16", "--torch-threads", str(a.threads)])
         own, times = agent.Mish, {"nn.Mish": [], "MishFunction": []}
         try:
             for _ in range(a.rounds):
-                for label, cls in (("nn.Mish", torch.nn.Mish), ("MishFunction", own)):
-                    agent.Mish = cls  # the name DiffusionMotion / ConsistencyMotion build their layers from
+                for label, cls in (("nn.Mish", torch.nn.Mish), ("MishFunction", Mish)):
+                    # the agent module's own name, the one its DiffusionMotion / ConsistencyMotion build
+                    # their layers from (imported from nonprehensile_rl.blocks); restored below
+                    agent.Mish = cls
                     with in_scratch_folder(), contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
                         times[label].append(update_ms(agent, args, a.updates)[0])
         finally:

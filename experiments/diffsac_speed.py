@@ -1,7 +1,7 @@
-"""Inference time per action and update time per batch: DiffSAC's diffusion actor vs its Gaussian switch.
+"""What does DiffSAC's diffusion actor cost against its Gaussian switch, per action and per update?
 
-    nice -n 10 python benchmarks/diffsac_speed.py                       # Hopper-v5 sizes, CPU, 1 thread
-    python benchmarks/diffsac_speed.py --device cuda --threads 0        # on a GPU
+    nice -n 10 python experiments/diffsac_speed.py                       # Hopper-v5 sizes, CPU, 1 thread
+    python experiments/diffsac_speed.py --device cuda --threads 0        # on a GPU
 
 Times exactly the work of agents/diffsac.py: one action (batch 1, no grad), and one full SAC update
 on a batch (critic target through the chain at s', critic step, actor step through the chain with
@@ -17,9 +17,8 @@ import time
 import numpy as np
 import torch
 import torch.nn.functional as F
-from _scripts import load_agent
 
-diffsac = load_agent("diffsac")
+from agents import diffsac
 
 
 def update(actor, qf1, qf2, qf1_t, qf2_t, q_opt, a_opt_actor, log_alpha, a_opt, batch, policy: str, clip: float):

@@ -1,13 +1,13 @@
-"""Learning curves from TensorBoard event files: DiffSAC vs its Gaussian switch, one plot.
+"""Does DiffSAC's diffusion actor learn like its Gaussian switch? Their learning curves, one plot.
 
-    python scripts/plot_diffsac.py "runs/InvertedPendulum-v5__diffsac_*" --out docs/diffsac_invertedpendulum.png \
+    python experiments/plot_diffsac.py "runs/InvertedPendulum-v5__diffsac_*" --out docs/diffsac_invertedpendulum.png \
         --solved 1000 --title "InvertedPendulum-v5"
 
 Runs are the folders agents/diffsac.py writes, runs/{env_id}__{exp_name}__{seed}__{time}; they are
 grouped by exp_name (e.g. diffsac_diffusion, diffsac_gaussian) and each group is drawn as the mean
 over its seeds with a min-max band, every seed as a thin line. Left: the deterministic evaluation
 (eval/episodic_return); right: the training episodes (charts/episodic_return), smoothed. Beside the
-curves, CleanRL's SAC reference returns (REFERENCE.md section 3; 1M steps, its own docs). Prints a
+curves, CleanRL's SAC reference returns (docs/reference.md; 1M steps, CleanRL's docs). Prints a
 table of the final evaluation per group and the throughput each run logged (SPS, updates/s).
 Needs matplotlib (not a dependency of the package: ``pip install matplotlib``).
 """

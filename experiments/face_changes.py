@@ -1,12 +1,13 @@
-"""How a trained policy fails: a face change it cannot undo, or a near miss on the right face.
+"""How does a trained policy fail: a face change it cannot undo, or a near miss on the right face?
 
 Replays the agent's own evaluation episodes (reset seed 100000 + k, the objects spread over the
 split in blocks as the agents' ``evaluate`` does, so episode k is episode k of
 ``benchmarks/final_eval.py`` with the same ``--episodes``) with the deterministic policy of a
 saved model, and after every poke measures the angle between the object's up direction and the
 goal's, both seen in the object frame (``tilt_angle``). Above 20 deg (``FACE_CHANGE_ANGLE``, the
-rule of ``primitive.py`` and ``diversity.py``) the object rests on another face than the goal's; on planar goals (start and goal on one face) that is a
-face change, which pushing alone cannot undo. Prints per object: episodes, successes, failures
+rule of ``benchmarks/primitive.py`` and ``experiments/diversity.py``) the object rests on another
+face than the goal's; on planar goals (start and goal on one face) that is a face change, which
+pushing alone cannot undo. Prints per object: episodes, successes, failures
 off the goal's face at the end (with the poke that first left it), failures on the goal's face
 (with their final distances), and of those on-face misses how they fall short: the final
 translation (the centre of mass's distance to the goal's, cm) and rotation (the angle between the
@@ -16,7 +17,7 @@ how many stalled (``stalled``: their last 5 pokes brought them < 5 mm closer) an
 valid poke at all; and per outcome the share of the pokes that were invalid (``poke_invalid_reason``:
 the pre-contact pose in collision or out of the workspace, so the env ran no motion).
 
-    python benchmarks/face_changes.py runs/<run>/hacman.cleanrl_model --split unseen_category \\
+    python experiments/face_changes.py runs/<run>/hacman.cleanrl_model --split unseen_category \\
         --objects tape_00 --episodes 96
 """
 
@@ -28,10 +29,10 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-from _scripts import load_script
 
 import nonprehensile_gym  # noqa: F401  (registers the env ids)
 from nonprehensile_gym.geometry import FACE_CHANGE_ANGLE, rotation_angle, tilt_angle
+from scripts.record_episode import trained_policy
 
 FACE_ANGLE = float(np.degrees(FACE_CHANGE_ANGLE))
 """deg: above it the object rests on another face than the goal's."""
@@ -75,8 +76,7 @@ def replay(model: Path, split: str, episodes: int, objects: list[str] | None = N
     {"episode", "object", "success", "distance" (m, final), "distances" (m after each poke),
     "angles" (deg after each poke), "invalid" (each poke's ``poke_invalid_reason``, "" for a valid
     poke), "translation" (m, final), "rotation" (deg, final)}."""
-    record_episode = load_script("scripts/record_episode.py")
-    policy, env_id, kwargs = record_episode.trained_policy(model)
+    policy, env_id, kwargs = trained_policy(model)
     env = gym.make(env_id, split=split, **kwargs)
     names = env.unwrapped.task.names  # the split's objects, in the order the agents' evaluate() uses
     if objects is not None and (unknown := sorted(set(objects) - set(names))):

@@ -20,9 +20,9 @@ evaluation's deterministic actor, it reports:
 ``--untrained AGENT`` reads a freshly initialised actor and critic of the ``--preset cpu`` setting
 (seed 1) instead of a file: where the policy starts from.
 
-    python benchmarks/td3_saturation.py runs/archive/PoseAlignCubePlanar-v0__hybrid_diff_td3__1__*/checkpoint.pt \\
+    python experiments/td3_saturation.py runs/PoseAlignCubePlanar-v0__hybrid_diff_td3__1__*/checkpoint.pt \\
         runs/PoseAlignCubePlanar-v0__hybrid_con_td3__1__*/hybrid_con_td3.cleanrl_model
-    python benchmarks/td3_saturation.py --untrained hacman hybrid_diff_td3 hybrid_con_td3
+    python experiments/td3_saturation.py --untrained hacman hybrid_diff_td3 hybrid_con_td3
 """
 
 from __future__ import annotations
@@ -33,7 +33,11 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-from _scripts import build_actor, load_agent, saved_args
+
+from benchmarks.common import build_actor, load_agent, saved_args
+from nonprehensile_rl.cli import parse_args
+from nonprehensile_rl.envs import env_kwargs, to_tensor
+from nonprehensile_rl.pointnet import cloud_geometry
 
 AGENTS = ("hacman", "hybrid_diff_td3", "hybrid_con_td3")
 BOUND = float(np.tanh(3.0)) - 1e-4  # tanh(3) = 0.99505, less float rounding of the clamped value
@@ -46,7 +50,7 @@ def load_td3(path: str | Path):
     name = next((a for a in AGENTS if f"__{a}__" in path.parent.name or path.name.startswith(f"{a}.")), None)
     if name is None:
         raise ValueError(f"models: a file of a {' / '.join(AGENTS)} run, got {path}")
-    module = load_agent(name)
+    module = load_agent(name, AGENTS)
     saved = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
     args = saved_args(module, path)
     _, _, _, actor, critic = build_td3(name, module, args)
@@ -68,10 +72,10 @@ def build_td3(name: str, module, args, seed: int | None = None):
 @torch.no_grad()
 def state_saturation(policy, env, seed: int, starts: int) -> dict:
     """The figures above for one start state (reset(seed=seed)); chain starts seeded by ``seed``."""
-    name, module, args, actor, critic = policy
+    name, _, args, actor, critic = policy
     obs, _ = env.reset(seed=seed)
-    points, flow = module.to_tensor({k: v[None] for k, v in obs.items()}, "cpu")
-    geo = module.geometry(points, args.num_points, args.net)
+    points, flow = to_tensor({k: v[None] for k, v in obs.items()}, "cpu")
+    geo = cloud_geometry(points, args.num_points, args.net)
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=args.bf16):
         spread = sampled_saturated = float("nan")
         if name == "hacman":
@@ -122,12 +126,12 @@ def main(argv=None) -> int:
         policy, step = load_td3(path)
         policies.append((policy, f"{policy[0]} ({Path(path).parent.name})", step))
     for name in a.untrained:
-        module = load_agent(name)
-        policy = build_td3(name, module, module.parse_args(["--preset", "cpu"]), seed=1)
+        module = load_agent(name, AGENTS)
+        policy = build_td3(name, module, parse_args(module.Args, ["--preset", "cpu"]), seed=1)
         policies.append((policy, f"{name} (untrained, --preset cpu, seed 1)", 0))
     for policy, label, step in policies:
-        name, module, args = policy[:3]
-        env = gym.make(args.env_id, **module.env_kwargs(args))
+        name, _, args = policy[:3]
+        env = gym.make(args.env_id, **env_kwargs(args))
         per_state = [state_saturation(policy, env, s, a.starts) for s in range(a.states)]
         env.close()
         mean = {k: float(np.mean([m[k] for m in per_state])) for k in per_state[0]}

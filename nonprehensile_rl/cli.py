@@ -1,0 +1,141 @@
+"""The agents' command line: the run arguments every agent shares, the two presets (the paper's
+setting and the CPU-sized one), and how a saved run's arguments become the defaults of a resume.
+
+Each agent's ``Args`` subclasses ``RunArgs`` with the arguments of its algorithm (CleanRL's
+"Algorithm specific arguments"); ``parse_args(Args)`` is its tyro CLI.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import tyro
+
+
+@dataclass
+class RunArgs:
+    """The arguments of a run that no algorithm changes: seeding, tracking, the observation, the
+    evaluation and checkpoint schedule, the learner's threads and precision."""
+
+    seed: int = 1
+    """seed of the experiment"""
+    torch_deterministic: bool = True
+    """if toggled, `torch.backends.cudnn.deterministic=True` and deterministic algorithms"""
+    cuda: bool = True
+    """if toggled, cuda will be enabled when available"""
+    track: bool = False
+    """if toggled, this experiment will be tracked with Weights and Biases"""
+    wandb_project_name: str = "nonprehensile-gym"
+    """the wandb's project name"""
+    wandb_entity: str | None = None
+    """the entity (team) of wandb's project"""
+    capture_video: bool = False
+    """whether to capture videos of the agent performances (check out `videos` folder)"""
+    preset: Literal["paper", "cpu"] = "paper"
+    """paper: the paper's setting (a GPU); cpu: the CPU-sized setting (see README); flags given after it override it"""
+    object_set: str | None = None
+    """object set (procedural44, housekeep44 or a folder); None: the env id's own"""
+    num_points: int = 400
+    """object points (and as many background points) per observation"""
+    camera_resolution: int = 128
+    """pixels per side of each depth camera"""
+    eval_every: int = 10_000
+    """evaluate the deterministic policy every this many env steps (0: only at the end)"""
+    eval_episodes: int = 20
+    """evaluation episodes per split, spread over its objects one by one"""
+    save_model: bool = False
+    """whether to save the final model into `runs/{run_name}`"""
+    checkpoint_every: int = 0
+    """write a resumable checkpoint every this many env steps (0: never)"""
+    checkpoint_buffer: bool = True
+    """include the replay buffer in checkpoints (needed for a resume identical to the uninterrupted run)"""
+    resume: str | None = None
+    """path of a checkpoint to continue a killed run from"""
+    load_model: str | None = None
+    """path of a saved model (or checkpoint) to load the networks from"""
+    eval_only: bool = False
+    """with --load-model: only evaluate and print a table row per split"""
+    eval_protocol: str | None = None
+    """evaluate on the episodes of this protocol file ({"episodes": {split: [[object, seed], ...]}}) instead of eval_episodes per split"""
+    eval_out: str | None = None
+    """with --eval-only: write every episode's result (JSON) to this path"""
+    log_every: int = 100
+    """write losses to TensorBoard every this many gradient updates"""
+    torch_threads: int = 0
+    """torch CPU threads (0: torch's default; 1 is faster on a busy 2-core machine)"""
+    bf16: bool = False
+    """bf16 autocast of the hidden layers (outputs stay float32); the CPU preset: where native_bf16()"""
+
+
+def native_bf16() -> bool:
+    """Whether this CPU computes bf16 matmuls natively, as oneDNN judges it (x86: AVX512 or AMX;
+    arm: BF16): only there is bf16 autocast faster than float32. Elsewhere PyTorch emulates it,
+    about ten times slower than float32 (docs/design.md has the measurements)."""
+    try:
+        return torch.backends.mkldnn.is_available() and bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # a build without the check: float32, the safe side
+        return False
+
+
+PRESETS = {
+    "paper": {},
+    # CPU-sized (2 cores: env and learner); torch_threads 1: with the env on the other core, more
+    # threads are slower; bf16 only where the CPU has it (native_bf16); docs/design.md
+    "cpu": {
+        "net": "tiny",
+        "num_points": 200,
+        "utd": 0.5,
+        "total_timesteps": 50_000,
+        "learning_starts": 2_000,
+        "buffer_size": 100_000,
+        "eval_every": 5_000,
+        "eval_episodes": 20,
+        "env_id": "PoseAlignCubePlanar-v0",
+        "torch_threads": 1,
+        "bf16": native_bf16(),
+    },
+}
+
+
+def parse_args(Args: type, argv: list[str] | None = None):
+    """tyro CLI of an agent's ``Args`` whose defaults are the chosen preset's, so that any flag
+    still overrides it; with --resume or --load-model the saved run's arguments (``with_saved_args``)."""
+    argv = sys.argv[1:] if argv is None else argv
+    preset = "paper"
+    for i, a in enumerate(argv):
+        if a == "--preset" or a.startswith("--preset="):
+            preset = a.split("=", 1)[1] if "=" in a else (argv[i + 1] if i + 1 < len(argv) else "")
+    if preset not in PRESETS:  # read before tyro parses: its defaults depend on it
+        raise SystemExit(f"error: --preset must be one of {', '.join(PRESETS)}, got {preset!r}")
+    args = tyro.cli(Args, args=argv, default=dataclasses.replace(Args(), preset=preset, **PRESETS[preset]))
+    return with_saved_args(args, argv)
+
+
+def with_saved_args(args, argv: list[str]):
+    """--resume and --load-model: the saved run's arguments become the defaults, so that the network,
+    the task and the buffer are the ones the file was written with (a bare `--load-model PATH
+    --eval-only` of a `--preset cpu` model builds the tiny net on the cube task, not the paper's on
+    PoseAlign6D-v0). A flag given on the command line still overrides its saved value (e.g.
+    `--eval-episodes 50`, or another `--env-id` to measure transfer); a `--preset` does not: the
+    saved preset and the saved values of the fields it sets are kept."""
+    path = args.resume or args.load_model
+    if path is None:
+        return args
+    if not os.path.isfile(path):
+        raise SystemExit(f"error: --resume/--load-model: no file at {path}")
+    saved = torch.load(path, map_location="cpu", weights_only=False, mmap=True)["args"]
+    fields = {f.name for f in dataclasses.fields(args)}
+    given = {"resume", "load_model", "eval_only"}
+    for a in argv:
+        if a.startswith("--"):
+            name = a[2:].split("=", 1)[0].replace("-", "_")
+            given.add(name[3:] if name.startswith("no_") and name[3:] in fields else name)
+    given.discard("preset")  # the saved preset names the saved values
+    if unknown := sorted(set(saved) - fields):
+        print(f"{path}: saved arguments this version does not have, ignored: {unknown}")
+    return dataclasses.replace(args, **{k: v for k, v in saved.items() if k in fields and k not in given})

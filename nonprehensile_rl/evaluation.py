@@ -1,0 +1,109 @@
+"""Evaluation of a hybrid policy per split of the object set, its table, and its logging."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from nonprehensile_gym.objects import load_object_set
+from nonprehensile_gym.registration import ENV_IDS
+from nonprehensile_rl.envs import env_kwargs, to_tensor
+
+SPLITS = ("train", "unseen_instance", "unseen_category")
+
+Policy = Callable  # (points (1, 2N, 3), flow (1, 2N, 3) tensors) -> (location (1,), motion (1, 3)) arrays
+
+
+def read_protocol(path: str | Path) -> dict[str, list[tuple[str, int]]]:
+    """An evaluation protocol file: JSON ``{"episodes": {split: [[object, reset seed], ...]}}``
+    (as ``benchmarks/table1.py`` writes it), every row evaluated as given."""
+    book = json.loads(Path(path).read_text())
+    episodes = book.get("episodes")
+    if not isinstance(episodes, dict) or not set(episodes) <= set(SPLITS):
+        raise ValueError(f"--eval-protocol: {path} must hold {{'episodes': {{split: [[object, seed], ...]}}}} "
+                         f"with splits among {SPLITS}")  # fmt: skip
+    return {split: [(str(name), int(seed)) for name, seed in rows] for split, rows in episodes.items()}
+
+
+def block_episodes(objects, episodes: int) -> dict[str, list[tuple[str, int]]]:
+    """The agents' periodic evaluation: ``episodes`` per split spread evenly over its objects, in
+    blocks, episode ``ep`` reset with seed 100_000 + ep; splits without objects are left out."""
+    out = {}
+    for split in SPLITS:
+        names = objects.names(split)
+        if names:
+            out[split] = [(names[ep * len(names) // episodes], 100_000 + ep) for ep in range(episodes)]
+    return out
+
+
+def evaluate(
+    policy: Policy, args, device, eval_envs: dict, modules: Sequence = (), episodes: dict | None = None
+) -> dict:
+    """``policy`` on each split, object by object through ``reset(seed, options={"object": ...})``:
+    the episodes of ``block_episodes`` (``args.eval_episodes`` per split), or the given ones
+    ({split: [(object, seed), ...]}, e.g. ``read_protocol``). ``eval_envs`` caches the envs between
+    calls; ``modules`` (the networks) are put in eval mode meanwhile. Returns {split: {"success":
+    [...], "distance": [...] (m), "objects": [...], "seeds": [...], "invalid_pokes": [...]}}, one
+    entry per episode (invalid pokes: pokes whose pre-contact pose was in collision or unreachable)."""
+    ids = ENV_IDS[args.env_id]
+    set_name = args.object_set or ids.get("object_set", "procedural44")
+    if episodes is None:
+        episodes = block_episodes(load_object_set(set_name), args.eval_episodes)
+    results = {}
+    for m in modules:
+        m.eval()
+    for split, rows in episodes.items():
+        res = results[split] = {"success": [], "distance": [], "objects": [], "seeds": [], "invalid_pokes": []}
+        for name, seed in rows:
+            env = eval_envs.get(split)
+            if env is None:
+                env = eval_envs[split] = gym.make(args.env_id, **env_kwargs(args, split))
+            obs, info = env.reset(seed=seed, options={"object": name})
+            if info.get("object") != name:  # the env ignores reset options: one env per object instead
+                key = (split, name)
+                if key not in eval_envs:
+                    eval_envs[key] = gym.make(args.env_id, objects=[name], **env_kwargs(args, split))
+                env = eval_envs[key]
+                obs, info = env.reset(seed=seed)
+            done, invalid = False, 0
+            while not done:
+                points, flow = to_tensor(obs, device)
+                location, motion = policy(points[None], flow[None])
+                obs, _, terminated, truncated, info = env.step({"location": int(location[0]), "motion": motion[0]})
+                done = terminated or truncated
+                invalid += not info.get("poke_valid", True)
+            res["success"].append(float(info["is_success"]))
+            res["distance"].append(float(info["distance"]))
+            res["objects"].append(name)
+            res["seeds"].append(seed)
+            res["invalid_pokes"].append(invalid)
+    for m in modules:
+        m.train()
+    return results
+
+
+def print_eval_table(results: dict, header: str = ""):
+    print(f"| {header:<24} | split           | success       | final distance (m) | episodes |")
+    for split, r in results.items():
+        s = np.array(r["success"])
+        print(
+            f"| {'':<24} | {split:<15} | {s.mean():.2f} +- {s.std():.2f} | {np.mean(r['distance']):.4f}"
+            f"             | {len(s):>8} |"
+        )
+
+
+def log_eval(results: dict, writer, global_step: int) -> dict:
+    """Success rate and mean final distance per split to TensorBoard (``eval/<split>_...``) and one
+    printed line; returns ``results``."""
+    for split, r in results.items():
+        writer.add_scalar(f"eval/{split}_success_rate", np.mean(r["success"]), global_step)
+        writer.add_scalar(f"eval/{split}_final_distance", np.mean(r["distance"]), global_step)
+    print(
+        f"eval at {global_step}: "
+        + ", ".join(f"{s} {np.mean(r['success']):.2f} ({np.mean(r['distance']):.3f} m)" for s, r in results.items())
+    )
+    return results

@@ -1,0 +1,1 @@
+"""Tools that draw, record or render: learning curves, episode videos, contact sheets, planner galleries."""
