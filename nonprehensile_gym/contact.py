@@ -22,7 +22,7 @@ Every geom has the same values, so MuJoCo's per-pair mixing (``solmix``) cannot 
 anything else and no ``priority`` is needed (HACMan gave the bin priority 1 with solref
 (0.01, 1) and the objects (0.001, 1), which MuJoCo clamps to two timesteps anyway).
 
-What stays a fact of the task (``constants.py``, REFERENCE.md section 1): the 2 ms
+What stays a fact of the task (``constants.py``, docs/reference.md "The scene"): the 2 ms
 timestep, object-bin friction (0.5, 0.005, 0.0001) with condim 4, the 50 kg/m^3 density.
 What differs from HACMan, and why: see each constant.
 """

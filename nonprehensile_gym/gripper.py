@@ -5,7 +5,8 @@ the closed fingers' lower faces. Three slide joints (world x, y, z: their positi
 TCP position in the world) and three hinges (about the body's x, y, z) are driven by
 position actuators with bounded force and torque, so the gripper pushes with bounded
 force and can never be driven through the object. Gravity is compensated. Only the
-fingers collide; the hand is drawn only.
+fingers collide; the rest of the hand (palm, finger pads, flange, wrist: shaped like the
+Panda hand's) is drawn only and has no mass, so that it changes no number of an episode.
 """
 
 from __future__ import annotations
@@ -49,6 +50,17 @@ POSITION_GAIN = 2000.0  # N/m: 1 cm of error already saturates MAX_FORCE
 ANGLE_GAIN = 50.0  # N m/rad
 HAND_MASS = 0.7  # kg, the Panda hand's
 
+VISUAL_MARGIN = 0.00025
+"""How far (m) the drawn fingers stand out of the colliding finger boxes on every side, so
+that they cover them (a coplanar face would flicker) yet read as the contact surface."""
+
+PAD_HEIGHT = 0.015
+"""Height of the dark fingertip pads above the fingertip, m."""
+
+# colours of the drawn hand (rgba): palm, fingers, flange and finger slot, pads and wrist
+_WHITE, _LIGHT = (0.94, 0.94, 0.93, 1.0), (0.8, 0.8, 0.8, 1.0)
+_GREY, _DARK = (0.55, 0.56, 0.58, 1.0), (0.2, 0.2, 0.22, 1.0)
+
 
 def gripper() -> mjcf.RootElement:
     """The gripper model; attach it to the world (its joints are world-aligned slides)."""
@@ -66,11 +78,7 @@ def gripper() -> mjcf.RootElement:
                   friction=FINGER_FRICTION, condim=CONDIM, solref=SOLREF, solimp=SOLIMP, mass=0.0)  # fmt: skip
     body.add("geom", name=FINGER_GEOMS[0], pos=(0, hy / 2, hz), **finger)
     body.add("geom", name=FINGER_GEOMS[1], pos=(0, -hy / 2, hz), **finger)
-    drawn = dict(contype=0, conaffinity=0, group=GRIPPER_GROUP, mass=0.0)
-    body.add("geom", name="hand_visual", type="box", pos=(0, 0, 2 * hz + 0.03), size=(0.03, 0.1, 0.03),
-             rgba=(0.95, 0.95, 0.95, 1.0), **drawn)  # fmt: skip
-    body.add("geom", name="flange_visual", type="cylinder", pos=(0, 0, 2 * hz + 0.08), size=(0.04, 0.02),
-             rgba=(0.2, 0.2, 0.2, 1.0), **drawn)  # fmt: skip
+    _add_hand_visuals(body)
     body.add("site", name="tcp", pos=(0, 0, 0), size=(0.004,), rgba=(1, 0, 0, 1), group=GRIPPER_GROUP)
     for i, name in enumerate(SLIDE_JOINTS):
         root.actuator.add("position", name=name, joint=name, kp=POSITION_GAIN,
@@ -80,3 +88,41 @@ def gripper() -> mjcf.RootElement:
         root.actuator.add("position", name=name, joint=name, kp=ANGLE_GAIN,
                           dampratio=1.0, ctrlrange=(-0.5, 0.5), forcerange=(-MAX_TORQUE, MAX_TORQUE))  # fmt: skip
     return root
+
+
+def _add_hand_visuals(body) -> None:
+    """Draw the hand as a Panda hand (m, body frame: TCP at the origin, fingers along -z):
+    two closed fingers (light grey, dark pads at the tips, a dark seam between them) under
+    a white palm with rounded ends, long along y (the closing axis), and a slim flange and
+    wrist above it.
+
+    Drawn only: no collision (contype = conaffinity = 0), no mass (mass 0; the body's
+    explicit ``inertial`` fixes its mass and inertia anyway), group ``GRIPPER_GROUP``
+    (shown in renders, never ray-cast by the depth cameras).
+    """
+    drawn = dict(contype=0, conaffinity=0, group=GRIPPER_GROUP, mass=0.0)
+    hx, hy, hz = FINGER_HALF_SIZE
+    e = VISUAL_MARGIN
+    top = 2 * hz  # the fingers' upper end, where the palm starts
+    for side, y in (("left", hy / 2), ("right", -hy / 2)):
+        body.add("geom", name=f"finger_{side}_visual", type="box", pos=(0, y, (PAD_HEIGHT + top) / 2),
+                 size=(hx + e, hy / 2 + e, (top - PAD_HEIGHT) / 2 + e), rgba=_LIGHT, **drawn)  # fmt: skip
+        body.add("geom", name=f"pad_{side}_visual", type="box", pos=(0, y, PAD_HEIGHT / 2),
+                 size=(hx + e, hy / 2 + e, PAD_HEIGHT / 2 + e), rgba=_DARK, **drawn)  # fmt: skip
+    body.add("geom", name="finger_seam_visual", type="box", pos=(0, 0, hz), size=(hx + 2 * e, 0.0008, hz + e),
+             rgba=_DARK, **drawn)  # fmt: skip
+    # palm: a box with half-cylinder ends, about 0.7 x the Panda hand (a smaller hand hides
+    # less of the object); the cylinders stop short of the box's faces, which would flicker
+    px, py, pz = 0.02, 0.045, 0.021
+    body.add("geom", name="palm_visual", type="box", pos=(0, 0, top + pz), size=(px, py, pz), rgba=_WHITE,
+             **drawn)  # fmt: skip
+    for side, y in (("left", py), ("right", -py)):
+        body.add("geom", name=f"palm_{side}_visual", type="cylinder", pos=(0, y, top + pz), zaxis=(1, 0, 0),
+                 size=(pz, px - 0.0005), rgba=_WHITE, **drawn)  # fmt: skip
+    body.add("geom", name="finger_slot_visual", type="box", pos=(0, 0, top), size=(hx + 0.004, 0.025, 0.002),
+             rgba=_GREY, **drawn)  # fmt: skip
+    flange, wrist, radius = 0.004, 0.014, 0.019  # half-heights and radius
+    body.add("geom", name="flange_visual", type="cylinder", pos=(0, 0, top + 2 * pz + flange),
+             size=(radius, flange), rgba=_DARK, **drawn)  # fmt: skip
+    body.add("geom", name="wrist_visual", type="cylinder", pos=(0, 0, top + 2 * pz + 2 * flange + wrist),
+             size=(radius, wrist), rgba=_LIGHT, **drawn)  # fmt: skip

@@ -1,28 +1,29 @@
 """Render a contact sheet (PNG) of an object set: every object in its most probable stable
 pose, the visual mesh beside its CoACD parts, labelled with name, split and part count.
 
-    MUJOCO_GL=egl python scripts/contact_sheet.py procedural44 docs/procedural44.png
-    MUJOCO_GL=egl python scripts/contact_sheet.py housekeep44 runs/housekeep44.png
+    python scripts/contact_sheet.py procedural44 docs/procedural44.png
+    python scripts/contact_sheet.py housekeep44 runs/housekeep44.png
 
-Needs an OpenGL backend for MuJoCo's renderer (EGL or OSMesa; on Debian
+Needs an OpenGL backend for MuJoCo's renderer: on a Linux machine without a display,
+importing ``nonprehensile_gym`` picks EGL or OSMesa unless ``MUJOCO_GL`` is set (on Debian
 ``apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri``).
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import nonprehensile_gym  # noqa: F401  (first: it picks the OpenGL backend that mujoco reads at import)
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-from dm_control import mjcf  # noqa: E402
-from PIL import Image, ImageDraw  # noqa: E402
+# isort: split
+import mujoco
+import numpy as np
+from dm_control import mjcf
+from PIL import Image, ImageDraw
 
-from nonprehensile_gym.objects import ObjectAsset, load_object_set  # noqa: E402
-from nonprehensile_gym.objects.mjcf import object_fragment  # noqa: E402
+from nonprehensile_gym.objects import ObjectAsset, load_object_set
+from nonprehensile_gym.objects.mjcf import object_fragment
 
 SPLIT_COLOURS = {"train": (70, 120, 200), "unseen_instance": (60, 160, 90), "unseen_category": (200, 110, 50)}
 PALETTE = np.array([[0.9, 0.3, 0.3], [0.3, 0.7, 0.3], [0.3, 0.4, 0.9], [0.9, 0.7, 0.2],

@@ -141,6 +141,7 @@ def _hooked_poke(task: PoseAlignTask, point: np.ndarray, motion) -> dict:
             "parked_touching": parked_touching, "result": result}  # fmt: skip
 
 
+@pytest.mark.slow
 def test_a_hooked_mug_is_freed_without_being_lifted_or_teleported(procedural44):
     """A finger lowered into an upright mug and pushed sideways drags the mug by the inner
     wall of its cup: the hook that used to carry mugs up and drop them. The retreat frees

@@ -284,6 +284,7 @@ def test_motion_accepts_any_real_numeric_array_as_float32():
 
 
 # ---------------------------------------------------------------------- poke videos
+@pytest.mark.slow
 def test_poke_frames_show_the_poke_and_change_nothing(gl_available):
     kwargs = dict(object_set="cube", render_mode="rgb_array", render_size=(48, 64), **SMALL)
     recorded = PoseAlign6DEnv(render_poke_fps=20, **kwargs)

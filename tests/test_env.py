@@ -21,6 +21,7 @@ from nonprehensile_gym.geometry import rotation_angle
 from nonprehensile_gym.policies import evaluate, planar_push_policy
 
 
+@pytest.mark.slow
 def test_check_env_passes():
     env = PoseAlign6DEnv(objects=["can_00", "mug_00"])
     check_env(env, skip_render_check=True)
@@ -107,6 +108,7 @@ def test_the_reward_is_zero_and_success_true_at_the_goal():
     assert task.get_reward() == pytest.approx(-0.04) and not task.info()["is_success"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("goal", ["6d", "planar"])
 def test_goals_are_at_rest(goal):
     """A goal pose, simulated alone for 1 s, moves less than 2 mm and 2 degrees."""
@@ -122,6 +124,7 @@ def test_goals_are_at_rest(goal):
         assert moved < 2e-3 and turned < np.deg2rad(2.0), (task.episode.name, goal, moved, turned)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("set_name", ["procedural44", "housekeep44"])
 def test_random_steps_over_every_object_raise_nothing(set_name):
     """5 random steps on each of the 44 objects (220 steps): finite, in-space observations."""
@@ -250,6 +253,7 @@ def test_dm_env_suite_gives_the_same_episode_as_gymnasium():
         suite.load("nope")
 
 
+@pytest.mark.slow
 def test_the_scripted_pusher_solves_most_cube_planar_episodes():
     """The task is solvable and the primitive sound: a heuristic pusher succeeds."""
     result = evaluate(gym.make("PoseAlignCubePlanar-v0", include_normals=True), planar_push_policy, episodes=10,

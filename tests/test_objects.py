@@ -42,6 +42,7 @@ def test_benchmark_structure(object_set):
     assert not set(object_set.categories("unseen_category")) & train
 
 
+@pytest.mark.slow
 def test_meshes_are_sound(object_set):
     """Watertight visual meshes, convex parts that cover them, several parts when hollow."""
     for asset in object_set:
@@ -63,6 +64,7 @@ def test_meshes_are_sound(object_set):
         assert np.abs(visual.nearest.signed_distance(points[:64])).max() < 1e-5, asset.name
 
 
+@pytest.mark.slow
 def test_objects_compile_and_rest_in_their_stable_poses(object_set):
     """An object placed in each stored stable pose moves < 2 mm and < 2 deg in 1 s."""
     for asset in object_set:

@@ -26,6 +26,7 @@ def _same_step(a, b) -> None:
     assert info_a["physics_steps"] == info_b["physics_steps"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("objects, goal, seed", [(None, "6d", 3), (["mug_00"], "6d", 5)])
 def test_search_restores_the_state_exactly(objects, goal, seed):
     """The env's next steps after a search equal the steps without it, bit for bit, and
@@ -54,6 +55,7 @@ def test_search_restores_the_state_exactly(objects, goal, seed):
     assert predictions >= 1  # the exactness was checked at least once
 
 
+@pytest.mark.slow
 def test_same_seed_same_plan():
     env = PoseAlign6DEnv(object_set="cube", goal="6d", **FAST)
     env.reset(seed=1)

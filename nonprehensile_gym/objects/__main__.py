@@ -3,6 +3,7 @@
     python -m nonprehensile_gym.objects generate [--set procedural44|cube] [--out DIR] [--seed 0]
     python -m nonprehensile_gym.objects generate --pool 10 --out ~/pool   # extra train instances
     python -m nonprehensile_gym.objects import SRC [DEST] [--jobs 2] [--recompute-hulls]
+    python -m nonprehensile_gym.objects build-housekeep44 --hacman HACMAN --hacmanpp HACMANPP [DEST] [--jobs 2]
     python -m nonprehensile_gym.objects list [SET] [--split train]
 """
 
@@ -43,6 +44,23 @@ def main(argv: list[str] | None = None) -> int:
     imp.add_argument("--drops", type=int, default=DropSettings.drops, help="drops of the stable-pose search")
     imp.add_argument("--jobs", type=int, default=1)
 
+    hk = sub.add_parser("build-housekeep44", help="build the scanned set from HACMan's public meshes, then import it",
+                        description="HACMAN, HACMANPP: a git clone, a folder or a URL of each repository "
+                        "(github.com/HACMan-2023/HACMan at commit e040169, github.com/JiangBowen0008/HACManPP at "
+                        "2d21ae6). Writes the source folder (meshes, CoACD hulls, manifest.json, ATTRIBUTION.md) "
+                        "to --source, then imports it to DEST.")  # fmt: skip
+    hk.add_argument("dest", type=Path, nargs="?", default=None,
+                    help=f"destination set folder (default {user_data_dir()}/housekeep44)")  # fmt: skip
+    hk.add_argument("--hacman", required=True, help="HACMan-2023/HACMan: a clone, a folder or a URL")
+    hk.add_argument("--hacmanpp", default=None,
+                    help="JiangBowen0008/HACManPP (ten meshes); without it HACMan's full meshes are decimated")  # fmt: skip
+    hk.add_argument("--source", type=Path, default=None,
+                    help=f"where the source folder goes (default {user_data_dir().parent / 'sources' / 'housekeep44'})")  # fmt: skip
+    hk.add_argument("--objects", nargs="+", default=None, help="build only these objects")
+    hk.add_argument("--source-only", action="store_true", help="write the source folder, do not import it")
+    hk.add_argument("--drops", type=int, default=DropSettings.drops, help="drops of the stable-pose search")
+    hk.add_argument("--jobs", type=int, default=1)
+
     ls = sub.add_parser("list", help="list a set's objects")
     ls.add_argument("set", nargs="?", default=DEFAULT_SET)
     ls.add_argument("--split", default="all")
@@ -68,6 +86,18 @@ def main(argv: list[str] | None = None) -> int:
         reports = import_set(args.src, dest, names=args.objects, use_hulls=not args.recompute_hulls,
                              coacd=CoacdParams(), drops=DropSettings(drops=args.drops), jobs=args.jobs)  # fmt: skip
         print(f"imported {len(reports)} objects to {dest}")
+    elif args.command == "build-housekeep44":
+        from nonprehensile_gym.objects.housekeep44 import build_source
+        from nonprehensile_gym.objects.importer import import_set
+
+        source = args.source or user_data_dir().parent / "sources" / "housekeep44"
+        manifest = build_source(args.hacman, source, hacmanpp=args.hacmanpp, names=args.objects, jobs=args.jobs)
+        print(f"wrote {len(manifest)} meshes and their hulls to {source}")
+        if not args.source_only:
+            dest = args.dest or user_data_dir() / "housekeep44"
+            reports = import_set(source, dest, coacd=CoacdParams(), drops=DropSettings(drops=args.drops),
+                                 jobs=args.jobs)  # fmt: skip
+            print(f"imported {len(reports)} objects to {dest}")
     else:
         objects = load_object_set(args.set)
         for name in objects.names(args.split):

@@ -232,7 +232,8 @@ def load_object_set(name_or_path: str | Path = DEFAULT_SET) -> ObjectSet:
         return ObjectSet(sets[str(name_or_path)])
     hint = ""
     if str(name_or_path) == "housekeep44":
-        hint = " (import it first: python -m nonprehensile_gym.objects import ../shared/housekeep44)"
+        hint = (" (build it first: python -m nonprehensile_gym.objects build-housekeep44 --hacman HACMAN_CHECKOUT"
+                " --hacmanpp HACMANPP_CHECKOUT; see docs/object_sets.md)")
     raise ValueError(
         f"object_set: {str(name_or_path)!r} is not a set on the search path or a folder with an "
         f"index.json{hint}; available: {sorted(sets)}"

@@ -1,0 +1,76 @@
+"""The results page's promises: docs/results.md (and the README's headline and agents tables) are
+exactly what the ledgers docs/results/*.json give, and every ledger says how it was measured."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _load_page_module():
+    from scripts import results_page
+
+    return results_page
+
+
+def test_the_committed_page_and_readme_are_what_the_ledgers_give(tmp_path):
+    subprocess.run([sys.executable, str(ROOT / "scripts" / "results_page.py"), "--out", str(tmp_path / "results.md"),
+                    "--readme", str(tmp_path / "README.md")], check=True, capture_output=True)  # fmt: skip
+    page = (tmp_path / "results.md").read_text(encoding="utf-8")
+    assert page == (ROOT / "docs" / "results.md").read_text(encoding="utf-8"), (
+        "docs/results.md differs from the ledgers: run python scripts/results_page.py")
+    readme = (tmp_path / "README.md").read_text(encoding="utf-8")
+    assert readme == (ROOT / "README.md").read_text(encoding="utf-8"), (
+        "README.md's generated tables differ from the ledgers: run python scripts/results_page.py")
+
+
+def test_every_ledger_is_readable_by_the_benchmarks_reader():
+    from benchmarks.common import read_ledger
+
+    paths = sorted((ROOT / "docs" / "results").glob("*.json"))
+    assert paths
+    for path in paths:
+        book = read_ledger(path, json.loads(path.read_text())["env_id"])
+        assert isinstance(book["runs"], list) and book["runs"], path.name
+
+
+def test_every_table_ledger_names_its_command_budget_machine_and_precision():
+    page = _load_page_module()
+    books = page.read_ledgers()
+    tables = {stem: b for stem, b in books.items() if b.get("kind") == "table"}
+    assert tables
+    for stem, book in tables.items():
+        for field in ("title", "command", "budget", "machine", "precision", "columns"):
+            assert book.get(field), f"{stem}.json: no {field!r}"
+        assert all(set(r) <= set(book["columns"]) for r in book["runs"]), stem
+
+
+def test_every_learning_and_final_record_says_its_precision_and_budget():
+    page = _load_page_module()
+    books = page.read_ledgers()
+    for env_id in page.TASKS:
+        for r in page.learning_runs(books, env_id):
+            assert r["precision"] in ("bf16", "fp32") and "wall_time_s" in r, (env_id, r["agent"], r["seed"])
+        for r in page.final_runs(books, env_id):
+            assert r["precision"] in ("bf16", "fp32") and r["episodes"] > 0
+            assert all(n == r["episodes"] for _, n, _ in r["splits"].values()), (env_id, r["agent"], r["seed"])
+
+
+def test_the_wilson_interval_is_the_final_evaluations_own():
+    page = _load_page_module()
+    # 0.935 of 200 episodes, as final_eval.py printed it for a committed run: [0.89, 0.96]
+    lo, hi = page.wilson_interval(187, 200)
+    assert (round(lo, 2), round(hi, 2)) == (0.89, 0.96)
+    assert page.wilson_interval(0, 20)[0] == 0.0 and page.wilson_interval(20, 20)[1] == 1.0
+
+
+def test_a_readme_without_the_generated_blocks_is_refused():
+    page = _load_page_module()
+    with pytest.raises(ValueError, match="block"):
+        page.replace_block("no markers here", page.HEADLINE, ["x"])
