@@ -12,8 +12,8 @@ days and machines. Every collection therefore also merges its records into the c
 ``docs/results/learning_<env_id>.json`` (``merge_records``): the record of each (agent, seed,
 precision) (``run_key``; bf16 or fp32, as the CPU gives the preset: README), its
 evaluation series included, stays there after its TensorBoard files are gone, and the table and
-the plot are made from the ledger, which also keeps the random policy's level. It holds the runs
-collected since 2026-12-14; those of earlier sessions are in the README's tables and series only.
+the plot are made from the ledger, which also keeps the random policy's level. Runs collected
+before the ledgers existed are not in them.
 
     # the CPU setting of the README on the cube (2 runs at once on 2 cores; run it again
     # after a kill: finished runs are skipped, killed ones resume from their checkpoint)
@@ -26,6 +26,13 @@ collected since 2026-12-14; those of earlier sessions are in the README's tables
     python benchmarks/learning.py --random-baseline --env-id PoseAlignCubePlanar-v0
     # any agent flag after "--", e.g. a shorter budget (say so beside every figure)
     python benchmarks/learning.py --seeds 1 -- --total-timesteps 20000
+    # the same runs as Ray tasks, each retried from its checkpoint if its process dies
+    python benchmarks/learning.py --env-id PoseAlign6D-v0 --launcher ray --jobs 2
+
+The runs are ``TrainJob``s launched by ``benchmarks/launchers.py`` (``benchmarks/table1.py``
+launches the same jobs): the command of a run is built when it starts (``TrainJob.command``): a run
+whose final model exists is skipped, one with a checkpoint resumes from it, one whose process is
+alive (launched by another command) is not started twice.
 """
 
 from __future__ import annotations
@@ -35,13 +42,13 @@ import datetime
 import json
 import subprocess
 import sys
-import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from _scripts import HYBRID_AGENTS, cpu_name, read_ledger, run_key, write_ledger
 
-ROOT = Path(__file__).resolve().parents[1]
+from benchmarks import launchers
+from benchmarks.common import HYBRID_AGENTS, ROOT, cpu_name, read_ledger, run_key, write_ledger
 
 
 def random_policy_success(
@@ -100,6 +107,8 @@ def read_run(run: Path) -> dict:
 
     record: dict = {"run": run.name, "wall_time_s": 0.0}
     threads = None  # the last file's
+    rows: dict[str, str] = {}  # the last file's hyperparameters table
+    versions: list[str] = []  # the code each event file ran (a resume may run newer code)
     precisions: list[str] = []  # of each event file, in order: a resume may give --bf16 or --no-bf16
     last: dict = {}
     series: dict[int, float] = {}  # eval step -> success; a step logged again after a resume: the later file's
@@ -109,7 +118,11 @@ def read_run(run: Path) -> dict:
         if "hyperparameters/text_summary" in acc.Tags()["tensors"]:
             text = acc.Tensors("hyperparameters/text_summary")[-1].tensor_proto.string_val[0].decode()
             precisions.append(precision_of(text))
-            threads = hyperparameter_rows(text).get("torch_threads")
+            rows = hyperparameter_rows(text)
+            threads = rows.get("torch_threads")
+            version = rows.get("code_version", "not recorded")
+            if version not in versions:
+                versions.append(version)
         times = [e.wall_time for tag in acc.Tags()["scalars"] for e in acc.Scalars(tag)]
         if times:
             record["wall_time_s"] += max(times) - min(times)
@@ -126,6 +139,13 @@ def read_run(run: Path) -> dict:
         print(f"{run.name}: resumed in another precision ({' then '.join(precisions)}); recorded as {precisions[-1]}")
     record["precision"] = precisions[-1]
     record["torch_threads"] = int(threads) if threads is not None else None
+    # reproducing a record needs the code and the checkpoint interval: under the "reset" rule (all
+    # runs before env snapshots existed) a checkpoint cut the running episodes, so the interval
+    # is part of the run's numbers; under "snapshot" it is not
+    every = int(rows.get("checkpoint_every", 0))
+    record["checkpoint_every"] = every
+    record["checkpoint_rule"] = rows.get("checkpoint_rule", "reset" if every else "none")
+    record["code_version"] = versions
     for key, tag in (
         ("final_eval_success", "eval/train_success_rate"),
         ("final_eval_distance_m", "eval/train_final_distance"),
@@ -250,12 +270,131 @@ def machine() -> str:
     return f"{cpu_name()} x {os.cpu_count()}"
 
 
-def run_folder(env_id: str, agent: str, seed: int) -> Path | None:
-    """The newest ``runs/{env_id}__{agent}__{seed}__{time}`` folder, or None. Of one seed in both
-    precisions on one machine only the newer is read: collect (and evaluate) the first before the
-    second is started, as was done for HACMan's float32 seeds."""
-    runs = sorted((ROOT / "runs").glob(f"{env_id}__{agent}__{seed}__*"), key=lambda p: int(p.name.split("__")[-1]))
+def run_folder(env_id: str, agent: str, seed: int, runs_dir: Path | None = None) -> Path | None:
+    """The newest ``runs/{env_id}__{agent}__{seed}__{time}`` folder (of ``runs_dir``, default the
+    checkout's ``runs/``), or None. Of one seed in both precisions on one machine only the newer is
+    read: collect (and evaluate) the first before the second is started."""
+    runs_dir = ROOT / "runs" if runs_dir is None else Path(runs_dir)
+    runs = sorted(runs_dir.glob(f"{env_id}__{agent}__{seed}__*"), key=lambda p: int(p.name.split("__")[-1]))
     return runs[-1] if runs else None
+
+
+@dataclass(frozen=True)
+class TrainJob:
+    """One learning run, (agent, seed) on ``env_id``, as a job of ``benchmarks/launchers.py``:
+
+        python agents/<agent>.py --preset P --seed S --env-id E --checkpoint-every C --save-model
+            --eval-episodes K <extra> [--resume runs/<run>/checkpoint.pt]
+
+    run in the folder above ``runs_dir`` (None: the checkout's ``runs/``; the agent writes
+    ``runs/<run>`` under its working folder), its output
+    appended to ``runs_dir/learning_<env_id>_<agent>_<seed>.log``. The command is built when the
+    run starts (``command``), from the newest run folder of (env_id, agent, seed) (``run_folder``):
+    finished (its ``<agent>.cleanrl_model`` exists): nothing to do; with a ``checkpoint.pt``:
+    resumed from it; alive in another process (``launchers.live_processes``): not started twice.
+    """
+
+    agent: str
+    seed: int
+    env_id: str
+    preset: str
+    checkpoint_every: int
+    eval_episodes: int
+    extra: tuple[str, ...] = ()
+    runs_dir: Path | None = None
+    python: str = sys.executable
+
+    @property
+    def runs(self) -> Path:
+        return ROOT / "runs" if self.runs_dir is None else Path(self.runs_dir)
+
+    @property
+    def name(self) -> str:
+        return f"{self.env_id} {self.agent} seed {self.seed}"
+
+    @property
+    def cwd(self) -> Path:
+        return self.runs.parent
+
+    @property
+    def log(self) -> Path:
+        return self.runs / f"learning_{self.env_id}_{self.agent}_{self.seed}.log"
+
+    @property
+    def script(self) -> Path:
+        return ROOT / "agents" / f"{self.agent}.py"
+
+    def folder(self) -> Path | None:
+        """The run's folder (the newest of its seed), or None before it started."""
+        return run_folder(self.env_id, self.agent, self.seed, self.runs)
+
+    def finished(self) -> bool:
+        run = self.folder()
+        return run is not None and (run / f"{self.agent}.cleanrl_model").is_file()
+
+    def running(self) -> list[int]:
+        """Pids of live processes of this run (same script, seed and task, in the same folder)."""
+        flags = {"--seed": str(self.seed), "--env-id": self.env_id}
+        return launchers.live_processes(self.script, flags, self.cwd)
+
+    def base_command(self) -> list[str]:
+        """The run's command without --resume: the same for the first start and every resume."""
+        return [
+            self.python,
+            str(self.script),
+            "--preset",
+            self.preset,
+            "--seed",
+            str(self.seed),
+            "--env-id",
+            self.env_id,
+            "--checkpoint-every",
+            str(self.checkpoint_every),
+            "--save-model",
+            "--eval-episodes",
+            str(self.eval_episodes),
+            *self.extra,
+        ]
+
+    def command(self) -> list[str] | None:
+        """The command that starts the run now, or continues it from its checkpoint; None when it has
+        finished or is running in another process."""
+        run = self.folder()
+        if self.finished() or self.running():
+            return None
+        cmd = self.base_command()
+        if run is not None and (run / "checkpoint.pt").is_file():
+            cmd += ["--resume", str(run / "checkpoint.pt")]
+        return cmd
+
+    def skip_note(self) -> str:
+        run = self.folder()
+        if self.finished():
+            return f"{run.name}: finished, skipped"
+        pids = self.running()
+        if pids:
+            return f"{run.name if run else self.name}: running now (pid {', '.join(map(str, pids))}), not started again"
+        return f"{self.name}: nothing to skip"
+
+
+def train_jobs(
+    agents: list[str],
+    seeds: list[int],
+    env_id: str,
+    preset: str,
+    checkpoint_every: int,
+    extra: list[str] = (),
+    eval_episodes_per_split: int | None = None,
+    runs_dir: Path | None = None,
+) -> list[TrainJob]:
+    """The runs of agents x seeds, seed-major (every agent's seed 1 first), as ``main`` launches
+    them; ``eval_episodes_per_split`` None: ``eval_episodes(env_id, extra)``."""
+    episodes = eval_episodes(env_id, extra) if eval_episodes_per_split is None else eval_episodes_per_split
+    return [
+        TrainJob(agent, seed, env_id, preset, checkpoint_every, episodes, tuple(extra), runs_dir)
+        for seed in seeds
+        for agent in agents
+    ]
 
 
 def main():
@@ -269,9 +408,7 @@ def main():
     parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
     parser.add_argument("--env-id", default="PoseAlignCubePlanar-v0")
     parser.add_argument("--preset", default="cpu")
-    parser.add_argument(
-        "--jobs", type=int, default=2, help="runs at once (each is one process on one core with --preset cpu)"
-    )
+    launchers.add_arguments(parser, "runs at once (each is one process on one core with --preset cpu)")
     parser.add_argument(
         "--checkpoint-every", type=int, default=5_000, help="env steps between resumable checkpoints"
     )
@@ -293,6 +430,7 @@ def main():
     parser.add_argument("--episodes", type=int, default=100, help="episodes of the random policy")
     parser.add_argument("--num-points", type=int, default=200, help="points of the random policy's env")
     a = parser.parse_args(argv)
+    launchers.check_arguments(parser, a)
 
     ledger = ledger_path(a.env_id)
     book = read_ledger(ledger, a.env_id)
@@ -304,49 +442,16 @@ def main():
         f"random policy on {a.env_id}: success {rand['success']:.2f}, "
         f"final distance {rand['final_distance']:.3f} m ({rand['episodes']} episodes)"
     )
-    jobs = [(agent, seed) for seed in a.seeds for agent in a.agents]
+    jobs = train_jobs(a.agents, a.seeds, a.env_id, a.preset, a.checkpoint_every, extra)
     if not (a.random_baseline or a.collect):
         # A run is finished when its final model exists; a killed one continues from its checkpoint.
-        queue, running = list(jobs), []
-        while queue or running:
-            while queue and len(running) < a.jobs:
-                agent, seed = queue.pop(0)
-                run = run_folder(a.env_id, agent, seed)
-                if run is not None and (run / f"{agent}.cleanrl_model").is_file():
-                    print(f"{run.name}: finished, skipped")
-                    continue
-                cmd = [
-                    sys.executable,
-                    str(ROOT / "agents" / f"{agent}.py"),
-                    "--preset",
-                    a.preset,
-                    "--seed",
-                    str(seed),
-                    "--env-id",
-                    a.env_id,
-                    "--checkpoint-every",
-                    str(a.checkpoint_every),
-                    "--save-model",
-                    "--eval-episodes",
-                    str(eval_episodes(a.env_id, extra)),
-                    *extra,
-                ]
-                if run is not None and (run / "checkpoint.pt").is_file():
-                    cmd += ["--resume", str(run / "checkpoint.pt")]
-                print("$", " ".join(cmd), flush=True)
-                log = ROOT / "runs" / f"learning_{a.env_id}_{agent}_{seed}.log"
-                with log.open("a") as out:  # the child keeps its own copy of the descriptor
-                    running.append((cmd, subprocess.Popen(cmd, cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)))
-            time.sleep(5)
-            for job in [j for j in running if j[1].poll() is not None]:
-                running.remove(job)
-                print(f"exit {job[1].returncode}: {' '.join(job[0][1:])}", flush=True)
+        launchers.launch_from(a, jobs)
     found, here, today = [], machine(), datetime.date.today().isoformat()
-    for agent, seed in jobs:
-        run = run_folder(a.env_id, agent, seed)
+    for job in jobs:
+        run = job.folder()
         if run is None:
             continue
-        record = {"agent": agent, "seed": seed, "finished": (run / f"{agent}.cleanrl_model").is_file()}
+        record = {"agent": job.agent, "seed": job.seed, "finished": job.finished()}
         try:
             record.update(read_run(run))
         except ValueError as err:  # e.g. a run killed before it wrote anything: the others still count
@@ -382,4 +487,6 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    from benchmarks.learning import main as main_  # the jobs' class by its module's name (Ray pickles it)
+
+    main_()
