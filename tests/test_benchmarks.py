@@ -1,5 +1,6 @@
-"""The benchmark scripts run end to end on a minimal budget and print their tables (their figures
-are measured with the full budgets, never here: speed and rates are benchmarks, not tests)."""
+"""The benchmark (and experiment) scripts run end to end on a minimal budget and print their tables
+(their figures are measured with the full budgets, never here: speed and rates are benchmarks, not
+tests)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import load_script
+
+from experiments import network_speed
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -19,24 +21,29 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.mark.parametrize(
     ("script", "args", "expected"),
     [
-        ("env.py", ["--steps", "2", "--vector-steps", "2"], ["AsyncVectorEnv", "2 worker(s):"]),
-        ("objects.py", ["--sets", "procedural44", "--objects", "1"], ["build time / object, s"]),  # ~6 s (CoACD)
-        ("primitive.py", ["--pokes", "1", "--objects", "mug_00"], ["| mug | uniform | 1 |", "| **all** |"]),
-        ("scripted_baseline.py", ["--episodes", "1", "--tasks", "cube-planar"], ["cube-planar"]),
-        ("solvability.py", ["--tasks", "cube-planar", "--cube-episodes", "1", "--k", "4"], ["| **overall** | 1 |"]),
+        ("benchmarks/env.py", ["--steps", "2", "--vector-steps", "2"], ["AsyncVectorEnv", "2 worker(s):"]),
+        ("benchmarks/objects.py", ["--sets", "procedural44", "--objects", "1"], ["build time / object, s"]),  # CoACD
+        ("benchmarks/primitive.py", ["--pokes", "1", "--objects", "mug_00"], ["| mug | uniform | 1 |", "| **all** |"]),
+        ("benchmarks/scripted_baseline.py", ["--episodes", "1", "--tasks", "cube-planar"], ["cube-planar"]),
         (
-            "network_speed.py",
+            "benchmarks/solvability.py",
+            ["--tasks", "cube-planar", "--cube-episodes", "1", "--k", "4"],
+            ["| **overall** | 1 |"],
+        ),
+        (
+            "experiments/network_speed.py",
             ["--nets", "small", "--points", "64", "--batch-size", "4", "--updates", "1", "--repeats", "1"],
             ["| small | 64 + 64 |"],
         ),
     ],
     ids=lambda v: v if isinstance(v, str) else None,
 )
+@pytest.mark.slow
 def test_benchmark_runs_and_prints_its_table(script, args, expected, tmp_path):
     # the package from this checkout whether installed or not; none of these scripts renders
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
     out = subprocess.run(
-        [sys.executable, str(REPO / "benchmarks" / script), *args],
+        [sys.executable, str(REPO / script), *args],
         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr[-2000:]
@@ -49,7 +56,7 @@ def test_network_speed_times_one_update_two_ways(net):
     """The ratio network_speed.py reports compares two ways of computing the SAME update: from the same
     weights and noise, HACMan's structure as written and the fast path give the same losses and the
     same weights after a critic and an actor step (to float32 rounding: the sums run in another order)."""
-    bench = load_script("benchmarks/network_speed.py")
+    bench = network_speed
     batch, next_batch = (bench.real_batch("PoseAlignCubePlanar-v0", 64, 4, seed) for seed in (0, 1))
     learners = [bench.Learner(net, 64, seed=3) for _ in range(2)]
     losses = []
@@ -67,3 +74,21 @@ def test_network_speed_times_one_update_two_ways(net):
     fresh = bench.Learner(net, 64, seed=3)
     moved = [not torch.equal(p, q) for p, q in zip(fresh.actor.parameters(), learners[1].actor.parameters())]
     assert any(moved)
+
+
+@pytest.mark.slow
+def test_gpu_check_runs_end_to_end_in_its_cpu_mode(tmp_path):
+    """benchmarks/gpu_check.py, the prepared device check, at toy sizes on the CPU: every section
+    runs and writes its figures, so that the script is ready the day a GPU is lent."""
+    import json
+
+    out = tmp_path / "gpu"
+    subprocess.run([sys.executable, "benchmarks/gpu_check.py", "--device", "cpu", "--tiny", "--agents", "hacman",
+                    "--out", str(out)], check=True, capture_output=True, cwd=REPO, timeout=900)  # fmt: skip
+    report = json.loads((out / "gpu_check.json").read_text())
+    assert {"versions", "updates", "backbone_compile", "env", "training", "determinism"} <= set(report)
+    assert {r["precision"] for r in report["updates"]} == {"fp32", "tf32", "bf16"}
+    assert all(r["updates_per_s"] > 0 for r in report["updates"])
+    assert report["env"][0]["env_steps_per_s"] > 0
+    assert report["training"]["env_steps_per_s"] > 0 and report["training"]["bottleneck"] in ("envs", "learner")
+    assert report["determinism"]["identical"] is True
