@@ -95,6 +95,8 @@ class Args(RunArgs):
     """floor of the std of the Gaussian around every consistency output (every std that enters a log-prob)"""
     actor_grad_clip: float = 1.0
     """max gradient norm of the actor (as agents/diff_hysac.py; 0: no clip)"""
+    motion_entropy: Literal["path", "last_step"] = "path"
+    """the motion entropy estimate: path (the paper's: the sampler's path log-likelihood / n) or last_step (the last step's Gaussian with the tanh Jacobian: a lower bound on the executed motion's entropy); docs/agents.md"""
 
 
 # ----------------------------------------------------------------------------------- networks
@@ -153,7 +155,7 @@ class ConsistencyMotion(nn.Module):
     Network as agents/diff_hysac.py's noise predictor: noise-level embedding 16 -> 32 -> 16 of
     c_noise = ln(sigma) / 4 (EDM), then [c_in x, emb, f] -> Mish MLP -> F_theta (3) and the raw
     log-std (3); the first layer split by input (its f part once per sampler). One step at level tau:
-      mu      = clip(c_skip(tau) x + c_out(tau) F_theta(c_in(tau) x, c_noise(tau), f), +-X0_CLIP)
+      mu      = c_skip(tau) x + c_out(tau) F_theta(c_in(tau) x, c_noise(tau), f)  (clipped to +-X0_CLIP if re-noised)
       sigma   = exp(log min_std + (CON_LOG_STD_MAX - log min_std) sigmoid(raw))  in [min_std, 1]
       a       = mu + sigma z,  z ~ N(0, I)             (the Gaussian around the consistency output)
     Sampling (Song et al. 2023, Algorithm 1): x = sigma_max z_0, a = step(x, sigma_max); then for
@@ -184,24 +186,31 @@ class ConsistencyMotion(nn.Module):
             out, raw_log_std = self.out(h.float()).chunk(2, -1)
         return c_skip * x + c_out * out, raw_log_std  # the skip connection makes f(x, sigma_min) = x
 
-    def step_distribution(self, x, sigma: float, cond) -> tuple[torch.Tensor, torch.Tensor]:
-        """Mean and std (..., 3) of the Gaussian around the consistency output; every std >= min_std."""
+    def step_distribution(self, x, sigma: float, cond, last: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and std (..., 3) of the Gaussian around the consistency output; every std >= min_std.
+        The output is clipped at +-X0_CLIP before a re-noising step, not at the last one: there it is
+        the motion's mean, and a clamp would leave it no gradient past the clip (a dead zone); tanh
+        bounds the motion."""
         f, raw_log_std = self.consistency_map(x, sigma, cond)
-        # as Diff-HySAC's x0_hat clip: this is the last mean, with no gradient past the clip (README)
-        mean = f.clamp(-X0_CLIP, X0_CLIP)
+        mean = f if last else f.clamp(-X0_CLIP, X0_CLIP)
         lo = float(np.log(self.min_std))
         return mean, torch.exp(lo + (CON_LOG_STD_MAX - lo) * torch.sigmoid(raw_log_std))
 
-    def chain(self, feature, deterministic: bool = False, trace: bool = False):
+    def chain(self, feature, deterministic: bool = False, trace: bool = False, estimator: str = "path"):
         """Run the 1-2 step sampler at every row of feature (..., F).
 
-        Returns the motion tanh(a) (..., 3), the log-likelihood of the sampled path (...,) and a
-        trace (or None):
+        Returns the motion tanh(a) (..., 3), a log-likelihood (...,) and a trace (or None).
+        estimator "path": the log-likelihood of the sampled path
           log pi(path) = sum_{j=1..n} log N(a_j; mu_j, sigma_j^2) - sum_axes log(1 - tanh(a_n)^2 + 1e-6),
-        the paper's section 2.1 entropy term with each consistency step a Gaussian, and the tanh
-        Jacobian of the squashing (the final action is never clamped). Gradients flow through every
-        step. deterministic: every z = 0 (x = 0 at sigma_max, no re-noising: the noise-free sampler).
-        trace: the lists x (each step's input), mean, std and z, for the tests."""
+        the paper's section 2.1 entropy term with each consistency step a Gaussian; "last_step": the
+        last step's term alone with the same Jacobian, whose expectation bounds the executed
+        motion's log-density from above (its entropy from below: H(a_n) >= H(a_n | x_n)), where the
+        path also credits the first step's std, which the re-noising to tau_2 swamps. Both with the
+        tanh Jacobian of the squashing (the final action is never clamped). Gradients flow through
+        every step. deterministic: every z = 0 (x = 0 at sigma_max, no re-noising: the noise-free
+        sampler). trace: the lists x (each step's input), mean, std and z, for the tests."""
+        if estimator not in ("path", "last_step"):
+            raise ValueError(f"estimator: must be 'path' or 'last_step', got {estimator!r}")
         cond = self.cond(feature)
         noise = (lambda t: torch.zeros_like(t)) if deterministic else torch.randn_like
         a = torch.zeros(*feature.shape[:-1], 3, device=feature.device)
@@ -210,10 +219,12 @@ class ConsistencyMotion(nn.Module):
         for j, tau in enumerate(self.sigmas):
             # x = sigma_max z_0 at the first step, a + sqrt(tau^2 - sigma_min^2) z' after (Algorithm 1)
             x = SIGMA_MAX * noise(a) if j == 0 else a + (tau**2 - SIGMA_MIN**2) ** 0.5 * noise(a)
-            mean, std = self.step_distribution(x, tau, cond)
+            last = j == len(self.sigmas) - 1
+            mean, std = self.step_distribution(x, tau, cond, last)
             z = noise(mean)
             a = mean + std * z  # reparameterised: a_j = f_theta(x_j, tau_j) + sigma_theta z
-            log_prob = log_prob + (-0.5 * z**2 - std.log() - 0.5 * np.log(2 * np.pi)).sum(-1)
+            step_log_prob = (-0.5 * z**2 - std.log() - 0.5 * np.log(2 * np.pi)).sum(-1)
+            log_prob = log_prob + step_log_prob if estimator == "path" or last else log_prob
             if trace:
                 for key, value in (("x", x), ("mean", mean), ("std", std), ("z", z)):
                     record[key].append(value)
@@ -221,12 +232,16 @@ class ConsistencyMotion(nn.Module):
         return torch.tanh(a), log_prob, record
 
 
-def sample_motion(motion: ConsistencyMotion, feature: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def sample_motion(
+    motion: ConsistencyMotion, feature: torch.Tensor, estimator: str = "path"
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Reparameterised a ~ pi_m(. | s, i) by the sampler at every row of feature (..., F); returns
-    a (..., 3) and the log pi_m estimate (...,) on the per-step scale: the path log-likelihood / n,
-    so that the target entropy -|A| keeps its meaning (n = 1: exactly a tanh-Gaussian's log-prob)."""
-    a, chain_log_prob, _ = motion.chain(feature)
-    return a, chain_log_prob / motion.steps
+    a (..., 3) and the log pi_m estimate (...,): "path", on the per-step scale, the path
+    log-likelihood / n, so that the target entropy -|A| keeps its meaning; "last_step", the last
+    step's log-density. With n = 1 both are the log-density of a tanh-Gaussian GIVEN the starting
+    noise x = 80 z0; the motion policy itself is a mixture of such Gaussians over z0, not one."""
+    a, log_prob, _ = motion.chain(feature, estimator=estimator)
+    return a, log_prob / motion.steps if estimator == "path" else log_prob
 
 
 class TwinCritic(nn.Module):
@@ -330,8 +345,8 @@ def train(args: Args) -> dict:
     a_optimizer = torch.optim.Adam([log_alpha_loc, log_alpha_m], lr=args.alpha_lr)
     run.banner(actor.backbone, f"{args.consistency_steps} consistency steps")
 
-    def policy(points, flow):  # the deterministic policy that evaluation runs
-        return act(actor, points, flow, args, deterministic=True)
+    def policy(points, flow, rng):  # what evaluation runs: rng None the deterministic policy, else a sample
+        return act(actor, points, flow, args, deterministic=rng is None)
 
     if args.eval_only:
         return run.evaluate_only(policy)
@@ -365,7 +380,7 @@ def train(args: Args) -> dict:
             with torch.no_grad(), amp():
                 next_logits, next_feature = actor(next_points, next_flow, next_geo)
                 # a'_i ~ pi_m(. | s', i) by the consistency sampler at every point: (B, N, 3), log-probs / n (B, N)
-                next_motion, next_motion_log_prob = sample_motion(actor.motion, next_feature)
+                next_motion, next_motion_log_prob = sample_motion(actor.motion, next_feature, args.motion_entropy)
                 # Q'_i = min(Q1', Q2')(s', i, a'_i) on the target critic maps, (B, N)
                 qf1_next, qf2_next = qf_target.heads(
                     qf_target.backbone(next_points, next_flow, next_geo), next_motion
@@ -404,7 +419,7 @@ def train(args: Args) -> dict:
                 with amp():
                     logits, feature = actor(points, flow, geo)
                     # reparameterised a_i ~ pi_m(. | s, i) through every sampling step at every point
-                    motion_pi, motion_log_prob = sample_motion(actor.motion, feature)
+                    motion_pi, motion_log_prob = sample_motion(actor.motion, feature, args.motion_entropy)
                     qf1_pi, qf2_pi = qf.heads(q_feature, motion_pi)  # (B, N)
                 actor_loss, log_pi = hysac_actor_loss(
                     logits, torch.min(qf1_pi, qf2_pi), motion_log_prob, alpha_loc, alpha_m

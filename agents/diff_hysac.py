@@ -93,6 +93,8 @@ class Args(RunArgs):
     """floor of every std that enters a log-prob (DPPO: 0.1; below 0.089 so that the target -|A| stays reachable: at the floor a step has entropy log(2 pi e)/2 + log(min_std) per dimension)"""
     actor_grad_clip: float = 1.0
     """max gradient norm of the actor (Diffusion-QL): K chained steps amplify gradients (0: no clip)"""
+    motion_entropy: Literal["path", "last_step"] = "path"
+    """the motion entropy estimate: path (the paper's: the chain's log-likelihood / K) or last_step (the last denoising step's Gaussian with the tanh Jacobian: a lower bound on the executed motion's entropy); docs/agents.md"""
 
 
 # ----------------------------------------------------------------------------------- networks
@@ -200,8 +202,11 @@ class DiffusionMotion(nn.Module):
         eps, raw_log_std = self.network(x, k, cond)
         i = k - 1
         x0 = (x - (1 - self.alpha_bars[i]).sqrt() * eps) / self.alpha_bars[i].sqrt()  # DDPM Eq. 15
-        # Diffusion-QL's clip of x0_hat; at k = 1 it is the last mean, with no gradient past the clip (README)
-        x0 = x0.clamp(-X0_CLIP, X0_CLIP)
+        if k > 1:
+            # Diffusion-QL's clip of x0_hat keeps the intermediate steps bounded; not at k = 1, where
+            # the mean IS x0_hat (coef_xk_1 = 0): a clamped last mean has zero gradient past the clip
+            # (a dead zone that neither Q nor the Jacobian term could leave); tanh bounds the motion
+            x0 = x0.clamp(-X0_CLIP, X0_CLIP)
         mean = self.coef_x0[i] * x0 + self.coef_xk[i] * x  # DDPM Eq. 7, the posterior mean
         if self.learn_std:
             lo = float(np.log(self.min_std))
@@ -210,17 +215,23 @@ class DiffusionMotion(nn.Module):
             std = self.posterior_var[i].sqrt().clamp_min(self.min_std).expand_as(mean)
         return mean, std
 
-    def chain(self, feature, deterministic: bool = False, trace: bool = False):
+    def chain(self, feature, deterministic: bool = False, trace: bool = False, estimator: str = "path"):
         """Run the chain a^K ~ N(0, I) -> a^0 at every row of feature (..., F).
 
-        Returns the motion tanh(a^0) (..., 3), the chain log-likelihood (...,) and a trace (or None):
+        Returns the motion tanh(a^0) (..., 3), a log-likelihood (...,) and a trace (or None).
+        estimator "path": the chain log-likelihood
           log pi(path) = sum_{k=1..K} log N(a^(k-1); mu_k, sigma_k^2) - sum_axes log(1 - tanh(a^0)^2 + 1e-6),
         the log-density of the sampled path (paper section 2.1, the entropy term of J_pi(theta); the
         prior log N(a^K; 0, I) has no parameters and is left out, k = 1..K as in the paper's
-        gradient), with the tanh Jacobian of the squashing (the final action is never clamped).
-        Gradients flow through every step. deterministic: a^K = 0 and z = 0 at every step (the
-        noise-free chain; its log-likelihood is not meaningful). trace: the lists x [a^K .. a^0],
-        mean, std and z, for the tests."""
+        gradient); "last_step": the last step's term alone, log N(a^0; mu_1, sigma_1^2) - the same
+        Jacobian, whose expectation is -H(a^0 | a^1) - E[Jacobian] <= -H(tanh(a^0)): conditioning
+        cannot raise an entropy, so it bounds the EXECUTED motion's entropy from below, while the
+        path's per-step average also credits early-step noise that later steps wash out. Both with
+        the tanh Jacobian of the squashing (the final action is never clamped). Gradients flow
+        through every step. deterministic: a^K = 0 and z = 0 at every step (the noise-free chain;
+        its log-likelihood is not meaningful). trace: the lists x [a^K .. a^0], mean, std and z."""
+        if estimator not in ("path", "last_step"):
+            raise ValueError(f"estimator: must be 'path' or 'last_step', got {estimator!r}")
         cond = self.cond(feature)
         x = torch.zeros(*feature.shape[:-1], 3, device=feature.device)
         if not deterministic:
@@ -233,7 +244,8 @@ class DiffusionMotion(nn.Module):
             x = mean + std * z  # reparameterised: a^(k-1) = f_theta(z; a^k, k, s)
             # log N(a^(k-1); mu, sigma^2) at the sample, written with z = (a^(k-1) - mu) / sigma (exact):
             # with a fixed sigma this term would not depend on theta at all
-            log_prob = log_prob + (-0.5 * z**2 - std.log() - 0.5 * np.log(2 * np.pi)).sum(-1)
+            step_log_prob = (-0.5 * z**2 - std.log() - 0.5 * np.log(2 * np.pi)).sum(-1)
+            log_prob = log_prob + step_log_prob if estimator == "path" or k == 1 else log_prob
             if trace:
                 for key, value in (("x", x), ("mean", mean), ("std", std), ("z", z)):
                     record[key].append(value)
@@ -241,13 +253,16 @@ class DiffusionMotion(nn.Module):
         return torch.tanh(x), log_prob, record
 
 
-def sample_motion(motion: DiffusionMotion, feature: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def sample_motion(
+    motion: DiffusionMotion, feature: torch.Tensor, estimator: str = "path"
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Reparameterised a ~ pi_m(. | s, i) by the chain at every row of feature (..., F); returns
-    a (..., 3) and the log pi_m estimate (...,) on the per-step scale: the chain log-likelihood / K,
-    so that the target entropy -|A| keeps its meaning for any K (the paper's objective with alpha_m / K;
-    the sum would need -K |A|)."""
-    a, chain_log_prob, _ = motion.chain(feature)
-    return a, chain_log_prob / motion.K
+    a (..., 3) and the log pi_m estimate (...,): "path", on the per-step scale, the chain
+    log-likelihood / K, so that the target entropy -|A| keeps its meaning for any K (the paper's
+    objective with alpha_m / K; the sum would need -K |A|); "last_step", the last step's
+    log-density, already on the scale of one Gaussian (``DiffusionMotion.chain``)."""
+    a, log_prob, _ = motion.chain(feature, estimator=estimator)
+    return a, log_prob / motion.K if estimator == "path" else log_prob
 
 
 class TwinCritic(nn.Module):
@@ -351,8 +366,8 @@ def train(args: Args) -> dict:
     a_optimizer = torch.optim.Adam([log_alpha_loc, log_alpha_m], lr=args.alpha_lr)
     run.banner(actor.backbone, f"K = {args.diffusion_steps} denoising steps")
 
-    def policy(points, flow):  # the deterministic policy that evaluation runs
-        return act(actor, points, flow, args, deterministic=True)
+    def policy(points, flow, rng):  # what evaluation runs: rng None the deterministic policy, else a sample
+        return act(actor, points, flow, args, deterministic=rng is None)
 
     if args.eval_only:
         return run.evaluate_only(policy)
@@ -386,7 +401,7 @@ def train(args: Args) -> dict:
             with torch.no_grad(), amp():
                 next_logits, next_feature = actor(next_points, next_flow, next_geo)
                 # a'_i ~ pi_m(. | s', i) by the K-step chain at every point: (B, N, 3), log-probs / K (B, N)
-                next_motion, next_motion_log_prob = sample_motion(actor.motion, next_feature)
+                next_motion, next_motion_log_prob = sample_motion(actor.motion, next_feature, args.motion_entropy)
                 # Q'_i = min(Q1', Q2')(s', i, a'_i) on the target critic maps, (B, N)
                 qf1_next, qf2_next = qf_target.heads(
                     qf_target.backbone(next_points, next_flow, next_geo), next_motion
@@ -425,7 +440,7 @@ def train(args: Args) -> dict:
                 with amp():
                     logits, feature = actor(points, flow, geo)
                     # reparameterised a_i ~ pi_m(. | s, i) through the whole chain at every point
-                    motion_pi, motion_log_prob = sample_motion(actor.motion, feature)
+                    motion_pi, motion_log_prob = sample_motion(actor.motion, feature, args.motion_entropy)
                     qf1_pi, qf2_pi = qf.heads(q_feature, motion_pi)  # (B, N)
                 actor_loss, log_pi = hysac_actor_loss(
                     logits, torch.min(qf1_pi, qf2_pi), motion_log_prob, alpha_loc, alpha_m

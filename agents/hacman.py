@@ -184,8 +184,8 @@ def train(args: Args) -> dict:
     actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.policy_lr)
     run.banner(actor.backbone)
 
-    def policy(points, flow):  # the deterministic policy that evaluation runs
-        return act(actor, qf, points, flow, args, None)
+    def policy(points, flow, rng):  # what evaluation runs: rng None the deterministic rule, else the explored one
+        return act(actor, qf, points, flow, args, rng)
 
     if args.eval_only:
         return run.evaluate_only(policy)

@@ -82,6 +82,8 @@ class Args(RunArgs):
     """noise clip parameter of the target policy smoothing regularization"""
     diffusion_steps: int = 5
     """K, the number of denoising steps of the motion chain (Diffusion-QL uses 5 with the VP schedule)"""
+    chain_noise: bool = True
+    """sample the chain as Diffusion-QL does (the DDPM posterior's fixed std at every step but the last); False: only a^K is random"""
     actor_grad_clip: float = 1.0
     """max gradient norm of the actor (Diffusion-QL): K chained steps amplify gradients (0: no clip)"""
 
@@ -91,10 +93,10 @@ class Actor(nn.Module):
     """Actor map: a motion a_i in [-1, 1]^3 for every object point i, by a K-step diffusion chain
     conditioned on the point's feature. forward -> (B, N, 3); deterministic: the noise-free chain."""
 
-    def __init__(self, net: str, num_object: int, diffusion_steps: int = 5):
+    def __init__(self, net: str, num_object: int, diffusion_steps: int = 5, chain_noise: bool = True):
         super().__init__()
         self.backbone = Backbone(net, num_object)
-        self.motion = DiffusionMotion(self.backbone.feature_dim, DIFFUSION_WIDTHS[net], diffusion_steps)
+        self.motion = DiffusionMotion(self.backbone.feature_dim, DIFFUSION_WIDTHS[net], diffusion_steps, chain_noise)
 
     def forward(self, points, flow, geo=None, deterministic: bool = False):
         return self.motion.chain(self.backbone(points, flow, geo), deterministic)
@@ -138,18 +140,19 @@ class DiffusionMotion(nn.Module):
 
     Noise predictor as agents/diff_hysac.py (Diffusion-QL: step embedding 16 -> 32 -> 16, then
     [a^k, emb(k), f] -> Mish MLP -> eps_theta (3); the first layer split by input, its f part once
-    per chain). The steps are DETERMINISTIC (TD3 has no entropy, so no per-step std to learn): the
-    DDPM posterior mean, k = K..1,
+    per chain). Sampled as Diffusion-QL samples (Wang et al. 2023, ``p_sample``): each step the DDPM
+    posterior mean plus the posterior's FIXED std, none at the last step (TD3 has no entropy, so
+    there is no std to learn), k = K..1,
       a0_hat  = clip((a^k - sqrt(1 - alpha_bar_k) eps_theta) / sqrt(alpha_bar_k), +-X0_CLIP)   (DDPM Eq. 15)
-      a^(k-1) = coef_x0_k a0_hat + coef_xk_k a^k                                              (DDPM Eq. 7)
-    with no clip at k = 1, whose a0_hat is the pre-tanh action (see ``step``)
-    The chain starts from a^K ~ N(0, I) in training (the policy's only randomness: what makes a
-    diffusion policy more than a deep deterministic map) and from a^K = 0 in evaluation.
+      a^(k-1) = coef_x0_k a0_hat + coef_xk_k a^k + [k > 1] sqrt(posterior_var_k) z            (DDPM Eq. 7)
+    with no clip at k = 1, whose a0_hat is the pre-tanh action (see ``step``). The chain starts
+    from a^K ~ N(0, I) in training and from a^K = 0, z = 0 in evaluation (the noise-free chain).
+    chain_noise=False: only a^K is random (a deterministic map of the starting noise).
     """
 
-    def __init__(self, feature_dim: int, widths: tuple[int, ...], K: int):
+    def __init__(self, feature_dim: int, widths: tuple[int, ...], K: int, chain_noise: bool = True):
         super().__init__()
-        self.K = K
+        self.K, self.chain_noise = K, chain_noise
         self.time_mlp = nn.Sequential(SinusoidalPosEmb(16), nn.Linear(16, 32), Mish(), nn.Linear(32, 16))
         self.cond = nn.Linear(feature_dim, widths[0])  # the f part of the first layer (with its bias)
         self.inp_x = nn.Linear(3, widths[0], bias=False)  # the a^k part
@@ -189,6 +192,8 @@ class DiffusionMotion(nn.Module):
         cond = self.cond(feature)
         for k in range(self.K, 0, -1):
             x = self.step(x, k, cond)
+            if k > 1 and self.chain_noise and not deterministic:  # reparameterised: Q's gradient passes
+                x = x + self.posterior_var[k - 1].sqrt() * torch.randn_like(x)
         return torch.tanh(x)
 
 
@@ -277,7 +282,7 @@ def train(args: Args) -> dict:
     losses: one dict per gradient update (the tests compare them between runs)."""
     run = Run(args)
     device, rng, amp, N = run.device, run.rng, run.amp, args.num_points
-    actor = Actor(args.net, N, args.diffusion_steps).to(device)
+    actor = Actor(args.net, N, args.diffusion_steps, args.chain_noise).to(device)
     qf = TwinCritic(args.net, N).to(device)
     run.load_networks(actor=actor, qf=qf)
     actor_target, qf_target = copy.deepcopy(actor), copy.deepcopy(qf)
@@ -287,8 +292,8 @@ def train(args: Args) -> dict:
     actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.policy_lr)
     run.banner(actor.backbone, f"K = {args.diffusion_steps} denoising steps")
 
-    def policy(points, flow):  # the deterministic policy that evaluation runs
-        return act(actor, qf, points, flow, args, None)
+    def policy(points, flow, rng):  # what evaluation runs: rng None the deterministic rule, else the explored one
+        return act(actor, qf, points, flow, args, rng)
 
     if args.eval_only:
         return run.evaluate_only(policy)

@@ -217,8 +217,8 @@ def train(args: Args) -> dict:
     a_optimizer = torch.optim.Adam([log_alpha_loc, log_alpha_m], lr=args.alpha_lr)
     run.banner(actor.backbone)
 
-    def policy(points, flow):  # the deterministic policy that evaluation runs
-        return act(actor, points, flow, args, deterministic=True)
+    def policy(points, flow, rng):  # what evaluation runs: rng None the deterministic policy, else a sample
+        return act(actor, points, flow, args, deterministic=rng is None)
 
     if args.eval_only:
         return run.evaluate_only(policy)

@@ -47,7 +47,7 @@ def load_agent(name: str, allowed: Sequence[str] | None = None) -> ModuleType:
 HYBRID_AGENTS = ("hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3")
 """The agents of the point-cloud tasks, in the order the benchmarks' tables list them."""
 
-ACTOR_FIELDS = ("diffusion_steps", "consistency_steps", "min_std")
+ACTOR_FIELDS = ("diffusion_steps", "consistency_steps", "chain_noise", "min_std")
 """The Args fields an agent passes to its Actor after (net, N), in this order, where it has them."""
 
 

@@ -220,14 +220,16 @@ class EvalJob:
     log: Path
     python: str = sys.executable
     cwd: Path | None = None
+    mode: str = "deterministic"  # the agents' --eval-mode
 
     @property
     def name(self) -> str:
-        return f"evaluation {self.agent} seed {self.seed}"
+        return f"evaluation {self.agent} seed {self.seed}" + ("" if self.mode == "deterministic" else f" ({self.mode})")
 
     def command(self) -> list[str]:
         return [self.python, str(ROOT / "agents" / f"{self.agent}.py"), "--load-model", str(self.model),
-                "--eval-only", "--eval-protocol", str(self.protocol), "--eval-out", str(self.out)]  # fmt: skip
+                "--eval-only", "--eval-protocol", str(self.protocol), "--eval-out", str(self.out),
+                "--eval-mode", self.mode]  # fmt: skip
 
     def skip_note(self) -> str:
         return f"{self.name}: nothing to do"
@@ -411,6 +413,9 @@ def summarise(book: dict) -> dict:
                    paper=book["paper"]["rows"].get(agent),
                    per_seed={str(r["seed"]): {c: _rate(r["splits"][c]["success"]) for c in COLUMNS if c in r["splits"]}
                              for r in group})  # fmt: skip
+        if all(r.get("splits_stochastic") for r in group):
+            row["stochastic"] = {c: _rate([x for r in group for x in r["splits_stochastic"][c]["success"]])
+                                 for c in COLUMNS if all(c in r["splits_stochastic"] for r in group)}  # fmt: skip
         rows.append(row)
     for kind in REFERENCES:
         ref = book.get("references", {}).get(kind)
@@ -464,6 +469,12 @@ def markdown(book: dict, level: str = "###") -> list[str]:
                     + [f"{paper[c][0]:.2f} +- {paper[c][1]:.2f}" if c in paper else None
                        for c in ("unseen_category", "unseen_instance")])  # fmt: skip
     out += _table(["method", "seeds"] + head + ["paper: unseen category", "paper: unseen instance"], body) + [""]
+    stochastic = [r for r in rows if r.get("stochastic")]
+    if stochastic:
+        out += ["The same models' stochastic policy (`--eval-mode stochastic`: sampled location and motion, as "
+                "they explore; HACMan's rule softmax(Q1 / T) with epsilon), on the same episodes:", ""]  # fmt: skip
+        out += _table(["method", "seeds"] + head, [[r["label"], _seeds(r)] + [_cell(r["stochastic"].get(c))
+                                                   for c in columns] for r in stochastic]) + [""]  # fmt: skip
     if book["summary"].get("other_protocol"):
         out += ["Evaluated on another protocol, not in the table (run the command again with their seeds): "
                 + ", ".join(book["summary"]["other_protocol"]) + ".", ""]  # fmt: skip
@@ -552,6 +563,12 @@ def learned_record(job, here: str) -> dict | None:
     return {"agent": job.agent, "seed": job.seed, "finished": job.finished(), **record, "machine": here}
 
 
+EVAL_MODES = {"deterministic": "splits", "stochastic": "splits_stochastic"}
+"""The agents' --eval-mode and the ledger field of its results: the table is the deterministic
+policy's (the paper's Table 1 does not say which it used), the stochastic one, as the paper's
+Fig. 2 executes it, is reported beside it."""
+
+
 def evaluate_final_models(a, jobs, kept: dict, protocol: dict, protocol_path: Path, work: Path, here: str) -> dict:
     """{(agent, seed, precision): ledger record} of the requested runs found in their folders: a
     finished one with its final model's evaluation on the protocol (``EvalJob`` through the
@@ -571,16 +588,19 @@ def evaluate_final_models(a, jobs, kept: dict, protocol: dict, protocol_path: Pa
             continue
         model = job.folder() / f"{job.agent}.cleanrl_model"
         record.update(model_sha256=file_digest(model), protocol_sha256=sha)
-        if old.get("model_sha256") == record["model_sha256"] and old.get("protocol_sha256") == sha:
-            print(f"{job.agent} seed {job.seed}: evaluation of this model on this protocol is in the ledger, reused")
-            rows[key] = {**record, "splits": old["splits"]}
-            continue
-        out = work / f"eval_{job.agent}_{job.seed}_{record['model_sha256']}.json"
+        same = old.get("model_sha256") == record["model_sha256"] and old.get("protocol_sha256") == sha
         rows[key] = record
-        log = work / f"eval_{job.agent}_{job.seed}.log"
-        evals.append((key, EvalJob(job.agent, job.seed, model, protocol_path, out, log)))
-    status = launchers.launch_from(a, [e for _, e in evals], poll_s=1.0) if evals else {}
-    for key, job in evals:
+        for mode, slot in EVAL_MODES.items():  # the deterministic policy and the stochastic one
+            if same and old.get(slot):
+                print(f"{job.agent} seed {job.seed}: the {mode} evaluation of this model on this protocol is in "
+                      "the ledger, reused")  # fmt: skip
+                record[slot] = old[slot]
+                continue
+            out = work / f"eval_{job.agent}_{job.seed}_{mode}_{record['model_sha256']}.json"
+            log = work / f"eval_{job.agent}_{job.seed}_{mode}.log"
+            evals.append((key, slot, EvalJob(job.agent, job.seed, model, protocol_path, out, log, mode=mode)))
+    status = launchers.launch_from(a, [e for _, _, e in evals], poll_s=1.0) if evals else {}
+    for key, slot, job in evals:
         if status.get(job.name) != 0 or not job.out.is_file():
             print(f"{job.name}: failed (exit {status.get(job.name)}; log {job.log}): not in the table")
             rows[key]["eval_failed"] = True  # evaluated again by the next run
@@ -590,7 +610,7 @@ def evaluate_final_models(a, jobs, kept: dict, protocol: dict, protocol_path: Pa
             if [list(x) for x in zip(res["objects"], res["seeds"])] != protocol[split]:
                 raise SystemExit(f"{job.out}: its {split} episodes are not the protocol's")
             res["distance"] = [round(d, 5) for d in res["distance"]]
-        rows[key]["splits"] = results
+        rows[key][slot] = results
     return rows
 
 

@@ -60,6 +60,8 @@ class RunArgs:
     """path of a saved model (or checkpoint) to load the networks from"""
     eval_only: bool = False
     """with --load-model: only evaluate and print a table row per split"""
+    eval_mode: Literal["deterministic", "stochastic"] = "deterministic"
+    """the evaluated policy: deterministic (most probable location, mean or noise-free motion) or stochastic (the policy as it explores, seeded per episode)"""
     eval_protocol: str | None = None
     """evaluate on the episodes of this protocol file ({"episodes": {split: [[object, seed], ...]}}) instead of eval_episodes per split"""
     eval_out: str | None = None

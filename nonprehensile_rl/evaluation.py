@@ -8,6 +8,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+import torch
 
 from nonprehensile_gym.objects import load_object_set
 from nonprehensile_gym.registration import ENV_IDS
@@ -15,7 +16,10 @@ from nonprehensile_rl.envs import env_kwargs, to_tensor
 
 SPLITS = ("train", "unseen_instance", "unseen_category")
 
-Policy = Callable  # (points (1, 2N, 3), flow (1, 2N, 3) tensors) -> (location (1,), motion (1, 3)) arrays
+Policy = Callable
+"""policy(points (1, 2N, 3), flow (1, 2N, 3) tensors, rng) -> (location (1,), motion (1, 3)) arrays;
+rng None: the deterministic policy; a numpy Generator: the stochastic one (torch's generator is
+seeded too, in a forked state)."""
 
 
 def read_protocol(path: str | Path) -> dict[str, list[tuple[str, int]]]:
@@ -41,12 +45,16 @@ def block_episodes(objects, episodes: int) -> dict[str, list[tuple[str, int]]]:
 
 
 def evaluate(
-    policy: Policy, args, device, eval_envs: dict, modules: Sequence = (), episodes: dict | None = None
+    policy: Policy, args, device, eval_envs: dict, modules: Sequence = (), episodes: dict | None = None,
+    stochastic: bool = False,
 ) -> dict:
     """``policy`` on each split, object by object through ``reset(seed, options={"object": ...})``:
     the episodes of ``block_episodes`` (``args.eval_episodes`` per split), or the given ones
     ({split: [(object, seed), ...]}, e.g. ``read_protocol``). ``eval_envs`` caches the envs between
-    calls; ``modules`` (the networks) are put in eval mode meanwhile. Returns {split: {"success":
+    calls; ``modules`` (the networks) are put in eval mode meanwhile. ``stochastic``: the policy as
+    it explores, each episode with its own generators seeded by its reset seed (numpy's passed to
+    the policy, torch's in a forked state), so that an evaluation is reproducible and leaves the
+    training run's generators as they were. Returns {split: {"success":
     [...], "distance": [...] (m), "objects": [...], "seeds": [...], "invalid_pokes": [...]}}, one
     entry per episode (invalid pokes: pokes whose pre-contact pose was in collision or unreachable)."""
     ids = ENV_IDS[args.env_id]
@@ -70,12 +78,17 @@ def evaluate(
                 env = eval_envs[key]
                 obs, info = env.reset(seed=seed)
             done, invalid = False, 0
-            while not done:
-                points, flow = to_tensor(obs, device)
-                location, motion = policy(points[None], flow[None])
-                obs, _, terminated, truncated, info = env.step({"location": int(location[0]), "motion": motion[0]})
-                done = terminated or truncated
-                invalid += not info.get("poke_valid", True)
+            rng = np.random.default_rng(seed) if stochastic else None
+            devices = [device] if torch.device(device).type == "cuda" else []
+            with torch.random.fork_rng(devices=devices, enabled=stochastic):
+                if stochastic:
+                    torch.manual_seed(seed)
+                while not done:
+                    points, flow = to_tensor(obs, device)
+                    location, motion = policy(points[None], flow[None], rng)
+                    obs, _, terminated, truncated, info = env.step({"location": int(location[0]), "motion": motion[0]})
+                    done = terminated or truncated
+                    invalid += not info.get("poke_valid", True)
             res["success"].append(float(info["is_success"]))
             res["distance"].append(float(info["distance"]))
             res["objects"].append(name)

@@ -10,7 +10,7 @@ evaluation, checkpoints and resume, and the final model. An agent's ``train()`` 
     actor, qf = Actor(...).to(run.device), TwinCritic(...).to(run.device)
     run.load_networks(actor=actor, qf=qf)                  # --load-model
     ...targets, optimisers, temperatures...
-    policy = lambda points, flow: act(...)                 # deterministic, for evaluation
+    policy = lambda points, flow, rng: act(...)            # for evaluation (rng None: deterministic)
     if args.eval_only:
         return run.evaluate_only(policy)
     run.start(policy, qf_target=qf_target, q_optimizer=q_optimizer, ...)  # checkpointed state
@@ -185,7 +185,8 @@ class Run:
 
     def evaluate(self) -> dict:
         episodes = read_protocol(self.args.eval_protocol) if self.args.eval_protocol else None
-        return evaluate(self.policy, self.args, self.device, self.eval_envs, tuple(self.networks.values()), episodes)
+        return evaluate(self.policy, self.args, self.device, self.eval_envs, tuple(self.networks.values()), episodes,
+                        stochastic=self.args.eval_mode == "stochastic")  # fmt: skip
 
     def evaluate_only(self, policy) -> dict:
         """--eval-only: the policy's table per split, nothing trained; --eval-out: every episode."""
@@ -201,8 +202,8 @@ class Run:
     def start(self, policy, **training_state) -> None:
         """Make the envs and the buffer, restore a --resume checkpoint, reset the envs.
 
-        policy: the deterministic evaluation policy, (points (1, 2N, 3), flow (1, 2N, 3)) ->
-        (location (1,), motion (1, 3)) numpy arrays. training_state: by name, every target network,
+        policy: the evaluation policy, (points (1, 2N, 3), flow (1, 2N, 3), rng) -> (location (1,),
+        motion (1, 3)) numpy arrays, deterministic when rng is None (``evaluation.Policy``). training_state: by name, every target network,
         optimiser and temperature (a tensor) that a checkpoint must hold beside the networks."""
         args, N = self.args, self.args.num_points
         self.policy, self.state = policy, {**self.networks, **training_state}

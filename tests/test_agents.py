@@ -336,3 +336,22 @@ def test_q1_map_is_the_first_critic_head(name):
     assert torch.equal(critic.q1_map(feature, motion), critic.heads(feature, motion)[0])
 
 
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["hacman", "hysac"])
+def test_a_stochastic_evaluation_is_reproducible_and_leaves_the_run_as_it_was(name, tmp_path, monkeypatch):
+    """--eval-mode stochastic evaluates the policy as it explores (HACMan: softmax(Q1 / T) with
+    epsilon; HySAC: sampled location and motion), each episode seeded by its reset seed in forked
+    generators: the same numbers twice, other numbers than the deterministic policy's, and the
+    training run's losses exactly those of a run that evaluates deterministically."""
+    agent = load_agent(name)
+    monkeypatch.chdir(tmp_path)
+    kw = dict(total_timesteps=120, learning_starts=60, utd=0.25, eval_every=60, eval_episodes=3)
+    deterministic = agent.train(small_args(agent, **kw))
+    stochastic = agent.train(small_args(agent, eval_mode="stochastic", **kw))
+    assert stochastic["losses"] == deterministic["losses"] and len(deterministic["losses"]) >= 10
+    distances = lambda run: [res["train"]["distance"] for _, res in run["eval"]]  # noqa: E731
+    assert distances(stochastic) != distances(deterministic)
+    again = agent.train(small_args(agent, eval_mode="stochastic", **kw))
+    assert distances(again) == distances(stochastic)

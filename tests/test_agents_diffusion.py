@@ -250,9 +250,10 @@ def test_the_final_action_is_squashed_never_clamped(kind):
     torch.testing.assert_close(log_prob, earlier + last, rtol=1e-4, atol=5e-4)
 
 
-def test_one_step_consistency_log_prob_is_a_tanh_gaussians():
-    """With one step, Con-HySAC's motion policy is a tanh-Gaussian around f_theta(80 z, 80): its
-    log-prob equals HySAC's tanh_gaussian_log_prob (with the same Jacobian convention)."""
+def test_one_step_consistency_log_prob_is_a_tanh_gaussians_given_its_starting_noise():
+    """With one step, Con-HySAC's motion GIVEN the starting noise x = 80 z0 is a tanh-Gaussian around
+    f_theta(80 z0, 80): its log-prob equals HySAC's tanh_gaussian_log_prob (the same Jacobian
+    convention). The policy itself is a mixture of such Gaussians over z0 (next test), not one."""
     m = consistency(steps=1)
     torch.manual_seed(2)
     _, log_prob, trace = m.chain(torch.randn(4, 9, F_DIM), trace=True)
@@ -536,3 +537,86 @@ def test_paper_noise_predictor_is_diffusion_qls(agent):
     assert hidden == [256, 256, 256]
     assert sum(isinstance(m, Mish) for m in motion.mid) == 3
     assert motion.out.in_features == 256
+
+
+def test_one_step_consistency_policy_is_a_mixture_not_one_gaussian():
+    """The mean of the one-step sampler's Gaussian depends on its starting noise z0: for one state,
+    the means spread, so the motion policy is a mixture of tanh-Gaussians (its log-density is not
+    the path's)."""
+    m = consistency(steps=1)
+    with torch.no_grad():
+        m.out.weight.mul_(20.0)  # an output that depends visibly on its input
+        torch.manual_seed(3)
+        _, _, trace = m.chain(torch.randn(1, F_DIM).expand(512, F_DIM), trace=True)
+    assert trace["mean"][0].std(0).min() > 10 * trace["std"][0].mean() / 512**0.5
+
+
+@pytest.mark.parametrize("kind", ["diffusion", "consistency"])
+def test_the_last_mean_has_a_gradient_beyond_the_old_clip(kind):
+    """No dead zone: the last step's mean is not clamped, so a mean beyond +-X0_CLIP (where a clamp
+    held it with zero gradient, in Q's and the Jacobian's terms alike) still moves with the weights;
+    earlier steps keep the clip."""
+    m = diffusion(K=5) if kind == "diffusion" else consistency(steps=2)
+    clip = (diff_hysac if kind == "diffusion" else con_hysac).X0_CLIP
+    with torch.no_grad():  # eps (or F) such that the mean lies just beyond the clip, where tanh still has a slope
+        m.out.weight[:3] *= 0.01
+        m.out.bias[:3] = -8.0 if kind == "diffusion" else 8.0
+    cond = m.cond(torch.randn(64, F_DIM))
+    x = torch.randn(64, 3) * 0.1
+    if kind == "diffusion":
+        last, earlier = m.step_distribution(x, 1, cond)[0], m.step_distribution(x, 3, cond)[0]
+    else:
+        last, earlier = (m.step_distribution(x, m.sigmas[-1], cond, last=flag)[0] for flag in (True, False))
+    assert last.abs().min() > clip and last.abs().max() < clip + 2  # the case a clamp would have cut
+    loss = torch.tanh(last).sum() - torch.log(1 - torch.tanh(last) ** 2 + 1e-6).sum()  # a Q-like and the Jacobian term
+    (grad,) = torch.autograd.grad(loss, m.out.weight)
+    assert grad[:3].abs().sum() > 0
+    assert earlier.abs().max() <= clip  # intermediate steps stay bounded
+
+
+@pytest.mark.parametrize("kind", ["diffusion", "consistency"])
+def test_the_last_step_estimator_is_the_last_gaussian_with_the_jacobian(kind):
+    """estimator "last_step": log N(a; mu_last, sigma_last^2) - sum log(1 - tanh(a)^2 + 1e-6) at the
+    sampled motion, not divided by the number of steps; "path" keeps the paper's sum / steps; the
+    same draws give the same motion either way."""
+    agent = diff_hysac if kind == "diffusion" else con_hysac
+    m = diffusion(K=5) if kind == "diffusion" else consistency(steps=2)
+    feature = torch.randn(4, 9, F_DIM)
+    torch.manual_seed(5)
+    motion, last_step, trace = m.chain(feature, trace=True, estimator="last_step")
+    torch.manual_seed(5)
+    same_motion, path, _ = m.chain(feature, estimator="path")
+    assert torch.equal(motion, same_motion)
+    mean, std = trace["mean"][-1], trace["std"][-1]
+    pre = mean + std * trace["z"][-1]
+    expected = D.Normal(mean, std).log_prob(pre).sum(-1) - torch.log(1 - torch.tanh(pre) ** 2 + 1e-6).sum(-1)
+    torch.testing.assert_close(last_step, expected, rtol=1e-4, atol=5e-4)
+    steps = m.K if kind == "diffusion" else m.steps
+    torch.manual_seed(5)
+    _, per_step = agent.sample_motion(m, feature, "path")
+    torch.manual_seed(5)
+    _, unscaled = agent.sample_motion(m, feature, "last_step")
+    torch.testing.assert_close(per_step, path / steps)
+    torch.testing.assert_close(unscaled, last_step)
+    with pytest.raises(ValueError, match="estimator"):
+        m.chain(feature, estimator="dime")
+
+
+def test_the_td3_chain_is_sampled_as_diffusion_ql_samples():
+    """HybridDiff-TD3's chain adds the DDPM posterior's fixed std at every step but the last
+    (Diffusion-QL's p_sample), reparameterised; the evaluation chain (a^K = 0) has no noise, and
+    chain_noise=False leaves a^K the only randomness."""
+    torch.manual_seed(0)
+    noisy = diff_td3.Actor("tiny", N, 5).motion
+    quiet = diff_td3.Actor("tiny", N, 5, chain_noise=False).motion
+    quiet.load_state_dict(noisy.state_dict())
+    feature = torch.randn(2048, F_DIM, requires_grad=True)
+    torch.manual_seed(1)
+    a = noisy.chain(feature)
+    torch.manual_seed(1)
+    b = quiet.chain(feature)  # the same a^K: the difference is the per-step noise
+    assert not torch.equal(a, b) and (a - b).abs().mean() > 1e-3
+    assert torch.equal(noisy.chain(feature, deterministic=True), quiet.chain(feature, deterministic=True))
+    (grad,) = torch.autograd.grad(a.sum(), feature)  # Q's gradient passes through the noisy chain
+    assert grad.abs().sum() > 0
+    assert float(noisy.posterior_var[0]) == 0.0  # the last step: DDPM's posterior has no variance
