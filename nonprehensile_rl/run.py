@@ -421,13 +421,16 @@ class Run:
         with torch.random.fork_rng(devices=[]):
             points = torch.rand(args.batch_size, 2 * N, 3, device=self.device)
             flow = torch.zeros_like(points)
-            t0 = time.perf_counter()
-            geo = cloud_geometry(points, N, args.net)
-            for net in self.networks.values():
-                backbone = copy.deepcopy(net.backbone)
-                with self.amp():
-                    backbone(points, flow, geo).float().sum().backward()
-            return 1.5 * (time.perf_counter() - t0)
+            backbones = [copy.deepcopy(net.backbone) for net in self.networks.values()]
+            seconds = 0.0
+            for _ in range(2):  # the first pass pays one-time costs (allocation, kernel set-up)
+                t0 = time.perf_counter()
+                geo = cloud_geometry(points, N, args.net)
+                for backbone in backbones:
+                    with self.amp():
+                        backbone(points, flow, geo).float().sum().backward()
+                seconds = time.perf_counter() - t0
+            return 1.5 * seconds
 
     def _paper_on_cpu_eta(self) -> None:
         args = self.args
@@ -436,6 +439,6 @@ class Run:
         eta = (args.total_timesteps - self.global_step) / env_rate + updates * self.probe_s
         self.progress.write(
             f"note: this is the paper's GPU setting (net paper, {args.num_points} + {args.num_points} points, "
-            f"utd {args.utd}) on a CPU without CUDA: about {eta / 3600:.0f} h to go ({self.probe_s:.1f} s per update "
-            f"measured now); for a CPU-sized run use --preset cpu"
+            f"utd {args.utd}) on a CPU without CUDA: about {eta / 3600:.0f} h ({eta / 86400:.1f} days) to go "
+            f"({self.probe_s:.1f} s per update, estimated now); for a CPU-sized run use --preset cpu"
         )
