@@ -55,8 +55,9 @@ def evaluate(
     it explores, each episode with its own generators seeded by its reset seed (numpy's passed to
     the policy, torch's in a forked state), so that an evaluation is reproducible and leaves the
     training run's generators as they were. Returns {split: {"success":
-    [...], "distance": [...] (m), "objects": [...], "seeds": [...], "invalid_pokes": [...]}}, one
-    entry per episode (invalid pokes: pokes whose pre-contact pose was in collision or unreachable)."""
+    [...], "distance": [...] (m), "objects": [...], "seeds": [...], "pokes": [...], "invalid_pokes":
+    [...]}}, one entry per episode (invalid pokes: pokes whose pre-contact pose was in collision or
+    unreachable)."""
     ids = ENV_IDS[args.env_id]
     set_name = args.object_set or ids.get("object_set", "procedural44")
     if episodes is None:
@@ -65,7 +66,9 @@ def evaluate(
     for m in modules:
         m.eval()
     for split, rows in episodes.items():
-        res = results[split] = {"success": [], "distance": [], "objects": [], "seeds": [], "invalid_pokes": []}
+        res = results[split] = {
+            key: [] for key in ("success", "distance", "objects", "seeds", "pokes", "invalid_pokes")
+        }
         for name, seed in rows:
             env = eval_envs.get(split)
             if env is None:
@@ -77,7 +80,7 @@ def evaluate(
                     eval_envs[key] = gym.make(args.env_id, objects=[name], **env_kwargs(args, split))
                 env = eval_envs[key]
                 obs, info = env.reset(seed=seed)
-            done, invalid = False, 0
+            done, pokes, invalid = False, 0, 0
             rng = np.random.default_rng(seed) if stochastic else None
             devices = [device] if torch.device(device).type == "cuda" else []
             with torch.random.fork_rng(devices=devices, enabled=stochastic):
@@ -88,11 +91,13 @@ def evaluate(
                     location, motion = policy(points[None], flow[None], rng)
                     obs, _, terminated, truncated, info = env.step({"location": int(location[0]), "motion": motion[0]})
                     done = terminated or truncated
+                    pokes += 1
                     invalid += not info.get("poke_valid", True)
             res["success"].append(float(info["is_success"]))
             res["distance"].append(float(info["distance"]))
             res["objects"].append(name)
             res["seeds"].append(seed)
+            res["pokes"].append(pokes)
             res["invalid_pokes"].append(invalid)
     for m in modules:
         m.train()

@@ -229,19 +229,20 @@ def test_chain_log_prob_is_the_sum_of_the_steps_gaussians_plus_the_tanh_correcti
 
 @pytest.mark.parametrize("kind", ["diffusion", "consistency"])
 def test_the_final_action_is_squashed_never_clamped(kind):
-    """With the last mean pinned at the x0 clip (+3, tanh 0.995), half the samples lie beyond it:
-    the final pre-tanh sample is kept as drawn (tanh bounds the motion) and its log-density is the
+    """With the network driving the last mean past the x0 clip (+3, tanh 0.995), the mean stays
+    where the network puts it (a clamp would hold it at +3, with no gradient past it), the final
+    pre-tanh sample is kept as drawn (tanh bounds the motion) and its log-density is the
     Gaussian's at that unclamped point, with the tanh Jacobian."""
     m = diffusion(K=5) if kind == "diffusion" else consistency(steps=2)
-    with torch.no_grad():  # eps_theta -> -inf (diffusion: x0_hat -> +inf) or F_theta -> +inf: clipped to +3
+    with torch.no_grad():  # diffusion: eps_theta = -3, x0_hat in 3.4-5.6; consistency: F_theta = 8, mean 3.7-4.4
         m.out.weight[:3] = 0.0
-        m.out.bias[:3] = -1e4 if kind == "diffusion" else 1e4
+        m.out.bias[:3] = -3.0 if kind == "diffusion" else 8.0
     torch.manual_seed(3)
     motion, log_prob, trace = m.chain(torch.randn(4000, F_DIM), trace=True)
     mean, std, z = trace["mean"][-1], trace["std"][-1], trace["z"][-1]
     pre = mean + std * z
-    torch.testing.assert_close(mean, torch.full_like(mean, 3.0))
-    assert (pre > 3.0).float().mean() > 0.4 and (motion > math.tanh(3.0)).float().mean() > 0.4
+    assert mean.min() > 3.2 and mean.max() < 6.0  # beyond the clip, short of float32 tanh saturation
+    assert (pre > 3.0).float().mean() > 0.9 and (motion > math.tanh(3.0)).float().mean() > 0.9
     torch.testing.assert_close(motion, torch.tanh(pre))
     earlier = sum(D.Normal(mu, sd).log_prob(x).sum(-1) for mu, sd, x in
                   zip(trace["mean"][:-1], trace["std"][:-1], trace["x"][1:] if kind == "diffusion" else
@@ -434,10 +435,11 @@ def test_td3_chain_never_locks_its_action_at_the_x0_clip(name):
         m = agent.Actor("tiny", N, steps).motion
         with torch.no_grad():
             m.out.weight.zero_()
-            # HybridDiff-TD3: eps_theta = -3 everywhere, a0_hat grows past X0_CLIP by k = 1;
+            # HybridDiff-TD3: eps_theta = -5 everywhere, a0_hat lies past X0_CLIP at k = 1 even after
+            # the per-step chain noise of the earlier steps (min tanh 0.9993);
             # HybridCon-TD3: F_theta = 10, c_out(tau) F_theta ~ 5 > X0_CLIP at both noise levels used
             # (80 and 2.5; c_out ~ 0.49-0.5), yet short of float32 tanh saturation
-            m.out.bias.fill_(-3.0 if name == "hybrid_diff_td3" else 10.0)
+            m.out.bias.fill_(-5.0 if name == "hybrid_diff_td3" else 10.0)
         feature = torch.randn(64, F_DIM)
         for deterministic in (True, False):
             m.zero_grad()
