@@ -57,6 +57,17 @@ def build_actor(module: ModuleType, args):
     return module.Actor(args.net, args.num_points, *(getattr(args, f) for f in ACTOR_FIELDS if hasattr(args, f)))
 
 
+def agent_of_model(path: str | Path, allowed: Sequence[str]) -> str:
+    """The agent of a ``--save-model`` file ``{exp_name}.cleanrl_model``: the one of ``allowed`` that
+    its name is, or starts with followed by ``_`` (an ``--exp-name`` such as ``diff_hysac_last_step``;
+    the longest such name wins). Any other name is a ValueError that lists ``allowed``."""
+    stem = Path(path).name.split(".")[0]
+    for name in sorted(allowed, key=len, reverse=True):
+        if stem == name or stem.startswith(name + "_"):
+            return name
+    raise ValueError(f"model: {Path(path).name} is not a model of {', '.join(allowed)} (its name starts with the agent's)")
+
+
 def saved_args(module: ModuleType, path: str | Path):
     """The ``Args`` that a ``--save-model`` or ``--checkpoint-every`` file of an agent was written with,
     by the agents' own rule, the one ``--load-model PATH --eval-only`` applies

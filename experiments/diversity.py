@@ -3,7 +3,7 @@
 The paper argues that a diffusion (or consistency) motion policy represents several ways of
 solving a state where a Gaussian one commits to one. This experiment measures it on trained
 HySAC, Diff-HySAC and Con-HySAC models (``--save-model`` files of ``agents/hysac.py``,
-``agents/diff_hysac.py``, ``agents/con_hysac.py``; the agent is read from the file name).
+``agents/diff_hysac.py``, ``agents/con_hysac.py``; the agent is the one the file's name starts with).
 
 From ``--states`` fixed start states (``env.reset(seed=s)`` for s = 0, 1, ...; the model's own
 env id and point count):
@@ -71,7 +71,7 @@ def load_agent(name: str):
 def load_policy(path: str | Path):
     """(agent name, agent module, Args, actor in eval mode) of a ``--save-model`` file."""
     path = Path(path)
-    name = path.name.split(".")[0]
+    name = common.agent_of_model(path, AGENTS)
     module = load_agent(name)
     model = torch.load(path, map_location="cpu", weights_only=False)
     args = common.saved_args(module, path)

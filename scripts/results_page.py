@@ -368,7 +368,8 @@ def generic_section(stem: str, book: dict) -> list[str]:
 
 
 GROUPS = (
-    ("The policies inside", ("diversity_PoseAlignCubePlanar-v0", "chain_noise", "td3_saturation_PoseAlignCubePlanar-v0"),
+    ("The policies inside", ("diversity_PoseAlignCubePlanar-v0", "motion_entropy_PoseAlignCubePlanar-v0", "chain_noise",
+                             "td3_saturation_PoseAlignCubePlanar-v0"),
      ()),
     ("DiffSAC on ordinary continuous control", ("diffsac_InvertedPendulum-v5", "diffsac_speed"),
      ("diffsac_invertedpendulum.png",)),

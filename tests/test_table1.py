@@ -332,7 +332,8 @@ def test_a_run_killed_under_ray_is_retried_from_its_checkpoint_to_the_same_weigh
         assert Path(os.readlink(f"/proc/{pid}/cwd")) == tmp_path
         assert not (checkpoint.parent / "hacman.cleanrl_model").exists()  # midway
         os.kill(pid, signal.SIGKILL)
-        output, _ = driver.communicate(timeout=600)
+        # the retry, both evaluations and the pusher rows: a few minutes on two idle cores, more on loaded ones
+        output, _ = driver.communicate(timeout=1500)
     finally:
         if driver.poll() is None:
             driver.kill()
