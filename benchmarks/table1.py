@@ -505,8 +505,8 @@ def markdown(book: dict, level: str = "###") -> list[str]:
     out += [f"{level}# How the final models fail", "",
             "Over the failed episodes of all splits: the final distance (cm: median [quartiles]), near misses "
             "(final distance under twice the 3 cm success distance), failures on goals that need a face change, "
-            "and the share of pokes that were invalid (the pre-contact pose in collision or out of reach: the env "
-            "ran no motion; the agents' --eval-out does not record it).", ""]  # fmt: skip
+            "and the share of all the row's pokes that were invalid (the pre-contact pose in collision or out of "
+            "reach: the env ran no motion; 'not recorded' where the row's records lack the count).", ""]  # fmt: skip
     body = []
     for r in rows:
         f = r["failures"]
