@@ -91,8 +91,12 @@ def eval_episodes(env_id: str, extra: list[str] = ()) -> int:
     return max(20, len(load_object_set(object_set).names("train")))
 
 
-def read_run(run: Path) -> dict:
+def read_run(run: Path, series_tags: tuple[str, ...] = ()) -> dict:
     """Final evaluation, rates and wall time of one run folder (all its TensorBoard files).
+
+    ``series_tags``: scalar tags whose whole series the record also holds, as
+    ``record["series"][tag] = [[step, value], ...]`` in step order (a step logged again after a
+    resume: the later file's value, as for the evaluation series).
 
     A resumed run appends a new event file to the same folder; its wall time is the sum over
     files of (last event - first event), so the time between a kill and the resume is not
@@ -112,6 +116,7 @@ def read_run(run: Path) -> dict:
     precisions: list[str] = []  # of each event file, in order: a resume may give --bf16 or --no-bf16
     last: dict = {}
     series: dict[int, float] = {}  # eval step -> success; a step logged again after a resume: the later file's
+    extra: dict[str, dict[int, float]] = {tag: {} for tag in series_tags}  # the same rule
     for events in sorted(run.glob("events.out.tfevents.*")):
         acc = EventAccumulator(str(events), size_guidance={"scalars": 0, "tensors": 0})
         acc.Reload()
@@ -132,6 +137,9 @@ def read_run(run: Path) -> dict:
                 last[tag] = (e.step, e.value)
         if "eval/train_success_rate" in acc.Tags()["scalars"]:
             series.update((e.step, e.value) for e in acc.Scalars("eval/train_success_rate"))
+        for tag in series_tags:
+            if tag in acc.Tags()["scalars"]:
+                extra[tag].update((e.step, e.value) for e in acc.Scalars(tag))
     record["wall_time_s"] = round(record["wall_time_s"], 1)
     if not precisions:
         raise ValueError(f"run: {run} has no 'hyperparameters' text, which every agent writes first")
@@ -157,6 +165,8 @@ def read_run(run: Path) -> dict:
         record[key] = last[tag][1] if tag in last else None
     record["env_steps"] = last["eval/train_success_rate"][0] if "eval/train_success_rate" in last else None
     record["eval_success"] = [[step, round(series[step], 4)] for step in sorted(series)]
+    if series_tags:
+        record["series"] = {tag: [[step, v[step]] for step in sorted(v)] for tag, v in extra.items()}
     return record
 
 

@@ -49,21 +49,6 @@ COLUMNS = ("run", "agent", "estimator", "env steps", "alpha_m final (min)", "est
            "updates/s")  # fmt: skip
 
 
-def scalar_series(run: Path, tags: tuple[str, ...]) -> dict[str, list[tuple[int, float]]]:
-    """{tag: [(env step, value), ...]} over all event files of a run folder, sorted by step; a step
-    logged again after a resume keeps the later file's value."""
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    series: dict[str, dict[int, float]] = {t: {} for t in tags}
-    for events in sorted(run.glob("events.out.tfevents.*")):
-        acc = EventAccumulator(str(events), size_guidance={"scalars": 0})
-        acc.Reload()
-        for tag in tags:
-            if tag in acc.Tags()["scalars"]:
-                series[tag].update((e.step, e.value) for e in acc.Scalars(tag))
-    return {t: sorted(s.items()) for t, s in series.items()}
-
-
 @torch.no_grad()
 def entropy_at_best(module, args, actor, env, states: int, samples: int) -> tuple[float, float]:
     """(the run's own estimate -mean log pi_m, the kNN entropy of the executed motions), in nats,
@@ -97,13 +82,12 @@ def measure(run: Path, states: int, samples: int) -> dict:
     env = gym.make(args.env_id, **env_kwargs(args))
     own, knn = entropy_at_best(module, args, actor, env, states, samples)
     env.close()
-    series = scalar_series(run, ("losses/alpha_m", "losses/motion_entropy", "eval/train_success_rate"))
-    alpha = [v for _, v in series["losses/alpha_m"]]
-    estimate = [v for _, v in series["losses/motion_entropy"]]
-    evals = [v for _, v in series["eval/train_success_rate"]]
+    info = learning.read_run(run, series_tags=("losses/alpha_m", "losses/motion_entropy"))
+    alpha = [v for _, v in info["series"]["losses/alpha_m"]]
+    estimate = [v for _, v in info["series"]["losses/motion_entropy"]]
+    evals = [v for _, v in info["eval_success"]]
     if not (alpha and estimate and evals):
         raise ValueError(f"run: {run} has no alpha_m, motion_entropy or evaluation series in its TensorBoard files")
-    info = learning.read_run(run)
     return {
         "run": run.name, "agent": name, "estimator": args.motion_entropy, "env_id": args.env_id, "seed": args.seed,
         "env_steps": info.get("env_steps"), "alpha_m_final": alpha[-1], "alpha_m_min": min(alpha),
@@ -111,7 +95,7 @@ def measure(run: Path, states: int, samples: int) -> dict:
         "success_final": evals[-1], "success_last3": float(np.mean(evals[-3:])),
         "wall_time_s": info.get("wall_time_s"), "updates_per_s": info.get("updates_per_s"),
         "precision": info.get("precision"), "code_version": info.get("code_version"),
-        "series": {"alpha_m": series["losses/alpha_m"], "motion_entropy": series["losses/motion_entropy"]},
+        "series": {"alpha_m": info["series"]["losses/alpha_m"], "motion_entropy": info["series"]["losses/motion_entropy"]},
     }  # fmt: skip
 
 

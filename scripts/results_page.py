@@ -39,7 +39,8 @@ AGENTS = ("hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybr
 NAMES = {"hacman": "HACMan", "hysac": "HySAC", "diff_hysac": "Diff-HySAC", "con_hysac": "Con-HySAC",
          "hybrid_diff_td3": "HybridDiff-TD3", "hybrid_con_td3": "HybridCon-TD3"}  # fmt: skip
 SPLITS = ("train", "unseen_instance", "unseen_category")
-TASKS = ("PoseAlignCubePlanar-v0", "PoseAlignPlanar-v0", "PoseAlign6D-v0")
+HEADLINE_TASKS = ("PoseAlignCubePlanar-v0", "PoseAlignPlanar-v0")  # the README headline's two columns
+TASKS = (*HEADLINE_TASKS, "PoseAlign6D-v0")
 MACHINES = {
     "Intel(R) Xeon(R) Processor x 2": "a shared 2-core Intel Xeon VM with native bf16",
     "AMD EPYC x 2": "a shared 2-core AMD EPYC VM (Zen 3, AVX2 only: no native bf16, so the CPU preset runs float32)",
@@ -319,7 +320,7 @@ def headline(books: dict) -> list[str]:
     unseen = scripted(books, "the same, unseen instances")
     rows.append(["scripted planar pusher", scripted(books, "cube-planar"),
                  None if unseen is None else f"{scripted(books, 'PoseAlignPlanar-v0 as registered')} / {unseen}"])
-    randoms = [books.get(f"learning_{t}", {}).get("random_policy") for t in TASKS[:2]]  # the two tasks of the headline
+    randoms = [books.get(f"learning_{t}", {}).get("random_policy") for t in HEADLINE_TASKS]
     rows.append(["random policy"] + [None if r is None else f"{r['success']:.2f}" for r in randoms])
     lines = table(["agent", "`PoseAlignCubePlanar-v0`: success, 200 episodes (seeds)",
                    "`PoseAlignPlanar-v0`: train / unseen instance / unseen category, 96 episodes each (seeds)"], rows)
