@@ -66,7 +66,8 @@ def evaluate_model(agent_name: str, model: Path, episodes: int, threads: int) ->
     """{split: {"success": [0/1 per episode], "distance": [m per episode], "objects": [name per
     episode]}} of one saved model, through the agent's own --eval-only (in a scratch folder)."""
     agent = load_agent(agent_name, AGENTS)
-    argv = ["--load-model", str(model), "--eval-only", "--eval-episodes", str(episodes)]
+    # absolute: the evaluation runs in a scratch folder, where a relative path names nothing
+    argv = ["--load-model", str(Path(model).resolve()), "--eval-only", "--eval-episodes", str(episodes)]
     argv += ["--torch-threads", str(threads)]
     args = parse_args(agent.Args, argv)
     with in_scratch_folder(), contextlib.redirect_stdout(io.StringIO()):

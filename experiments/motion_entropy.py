@@ -20,12 +20,18 @@ that makes the agent max-entropy is then effectively off. This experiment reads 
   of the EXECUTED motions (``experiments/diversity.py``'s ``knn_entropy``; it reads about 0.1
   nats high at the box's faces), each averaged over the states;
 - the final evaluation's success and the mean of the last three evaluations (the curve's noise
-  is a few episodes), env steps, wall time, updates/s, machine and precision (``read_run``).
+  is a few episodes), env steps, wall time, updates/s, machine and precision (``read_run``);
+- the final model's deterministic success on ``--episodes`` episodes with its Wilson 95 % interval
+  (``benchmarks/final_eval.py``'s evaluation, the agent's own ``--eval-only``; the runs' own
+  evaluations are 20 episodes, whose interval cannot tell 0.75 from 0.95).
 
     python experiments/motion_entropy.py runs/PoseAlignCubePlanar-v0__diff_hysac_path__1__* \\
-        runs/PoseAlignCubePlanar-v0__diff_hysac_last_step__1__* --ledger docs/results/motion_entropy_PoseAlignCubePlanar-v0.json
+        runs/PoseAlignCubePlanar-v0__diff_hysac_last_step__1__* --ledger docs/results/motion_entropy_PoseAlignCubePlanar-v0.json \\
+        --figure docs/motion_entropy_PoseAlignCubePlanar-v0.png
 
-The ledger (``--ledger``) is a ``"kind": "table"`` one, rendered on the results page.
+The ledger (``--ledger``) is a ``"kind": "table"`` one, rendered on the results page;
+``--figure`` draws every run of the ledger (or of this call, without one) over training: alpha_m
+on a log scale and the estimate against its target.
 """
 
 from __future__ import annotations
@@ -38,15 +44,15 @@ import numpy as np
 import torch
 
 import nonprehensile_gym  # noqa: F401  (registers the env ids)
-from benchmarks import common, learning
+from benchmarks import common, final_eval, learning
 from experiments import diversity
 from nonprehensile_rl.envs import env_kwargs, to_tensor
 
 AGENTS = ("diff_hysac", "con_hysac")
 TARGET = -3.0  # -|A| nats: the motion's target entropy in both agents
 COLUMNS = ("run", "agent", "estimator", "env steps", "alpha_m final (min)", "estimate final (target -3)",
-           "at i*: estimate / kNN of the executed motion", "success final (last 3 evals)", "wall time",
-           "updates/s")  # fmt: skip
+           "at i*: estimate / kNN of the executed motion", "success final (last 3 evals)",
+           "final model: success [95 %] (episodes)", "wall time", "updates/s")  # fmt: skip
 
 
 @torch.no_grad()
@@ -68,7 +74,7 @@ def entropy_at_best(module, args, actor, env, states: int, samples: int) -> tupl
     return float(np.mean(own)), float(np.mean(knn))
 
 
-def measure(run: Path, states: int, samples: int) -> dict:
+def measure(run: Path, states: int, samples: int, episodes: int) -> dict:
     """The figures of one finished run folder (module docstring)."""
     models = sorted(run.glob("*.cleanrl_model"))
     if len(models) != 1:
@@ -82,6 +88,11 @@ def measure(run: Path, states: int, samples: int) -> dict:
     env = gym.make(args.env_id, **env_kwargs(args))
     own, knn = entropy_at_best(module, args, actor, env, states, samples)
     env.close()
+    final = None
+    if episodes:
+        results = final_eval.evaluate_model(name, models[0], episodes, threads=1)
+        final = final_eval.summarise([x for r in results.values() for x in r["success"]],
+                                     [x for r in results.values() for x in r["distance"]])  # fmt: skip
     info = learning.read_run(run, series_tags=("losses/alpha_m", "losses/motion_entropy"))
     alpha = [v for _, v in info["series"]["losses/alpha_m"]]
     estimate = [v for _, v in info["series"]["losses/motion_entropy"]]
@@ -92,7 +103,7 @@ def measure(run: Path, states: int, samples: int) -> dict:
         "run": run.name, "agent": name, "estimator": args.motion_entropy, "env_id": args.env_id, "seed": args.seed,
         "env_steps": info.get("env_steps"), "alpha_m_final": alpha[-1], "alpha_m_min": min(alpha),
         "estimate_final": estimate[-1], "estimate_at_best": own, "knn_at_best": knn,
-        "success_final": evals[-1], "success_last3": float(np.mean(evals[-3:])),
+        "success_final": evals[-1], "success_last3": float(np.mean(evals[-3:])), "final_model": final,
         "wall_time_s": info.get("wall_time_s"), "updates_per_s": info.get("updates_per_s"),
         "precision": info.get("precision"), "code_version": info.get("code_version"),
         "series": {"alpha_m": info["series"]["losses/alpha_m"], "motion_entropy": info["series"]["losses/motion_entropy"]},
@@ -100,19 +111,49 @@ def measure(run: Path, states: int, samples: int) -> dict:
 
 
 def row(r: dict) -> dict:
-    """The ledger's display row of ``measure``'s record (the columns of ``COLUMNS``), raw figures kept."""
+    """The ledger's display row of ``measure``'s record: the columns of ``COLUMNS`` only (the raw
+    record, with its series, is kept beside it under the ledger's "records")."""
     wall = r["wall_time_s"]
     return {
-        **r,
+        "run": r["run"],
         "agent": {"diff_hysac": "Diff-HySAC", "con_hysac": "Con-HySAC"}[r["agent"]],
+        "estimator": r["estimator"],
         "env steps": r["env_steps"],
         "alpha_m final (min)": f"{r['alpha_m_final']:.2g} ({r['alpha_m_min']:.2g})",
         "estimate final (target -3)": f"{r['estimate_final']:.2f}",
         "at i*: estimate / kNN of the executed motion": f"{r['estimate_at_best']:.2f} / {r['knn_at_best']:.2f}",
         "success final (last 3 evals)": f"{r['success_final']:.2f} ({r['success_last3']:.2f})",
+        "final model: success [95 %] (episodes)": (
+            f"{f['success']:.2f} [{f['lo']:.2f}, {f['hi']:.2f}] ({f['episodes']})" if (f := r["final_model"]) else None
+        ),
         "wall time": f"{wall / 3600:.1f} h" if wall else None,
         "updates/s": f"{r['updates_per_s']:.2f}" if r.get("updates_per_s") else None,
     }
+
+
+def plot(records: list[dict], path: Path) -> None:
+    """Two panels over env steps, one line per ``measure`` record (colour: agent, style: estimator): the motion
+    temperature alpha_m (log scale) and the estimate it is tuned on, with the target TARGET."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colours = {"diff_hysac": "tab:blue", "con_hysac": "tab:orange"}
+    names = {"diff_hysac": "Diff-HySAC", "con_hysac": "Con-HySAC"}
+    styles = {"path": "--", "last_step": "-"}
+    fig, (ax_alpha, ax_est) = plt.subplots(1, 2, figsize=(10, 3.6), constrained_layout=True)
+    for r in records:
+        label = f"{names.get(r['agent'], r['agent'])}, {r['estimator']} (seed {r['seed']})"
+        for ax, key in ((ax_alpha, "alpha_m"), (ax_est, "motion_entropy")):
+            steps, values = zip(*r["series"][key])
+            ax.plot(steps, values, styles.get(r["estimator"], ":"), color=colours.get(r["agent"]), label=label, lw=1.2)
+    ax_alpha.set(yscale="log", xlabel="env steps", ylabel="alpha_m", title="motion temperature")
+    ax_est.axhline(TARGET, color="k", lw=0.8, ls=":", label=f"target {TARGET:g}")
+    ax_est.set(xlabel="env steps", ylabel="nats", title="the estimate alpha_m is tuned on")
+    ax_est.legend(fontsize=7)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def main(argv=None) -> int:
@@ -120,14 +161,19 @@ def main(argv=None) -> int:
     parser.add_argument("runs", nargs="+", type=Path, help="finished run folders of diff_hysac or con_hysac")
     parser.add_argument("--states", type=int, default=20, help="fixed start states (reset seeds 0..n-1)")
     parser.add_argument("--samples", type=int, default=256, help="motions sampled per state at i*")
+    parser.add_argument("--episodes", type=int, default=200,
+                        help="episodes of the final model's deterministic evaluation (0: none)")  # fmt: skip
     parser.add_argument("--ledger", type=Path, default=None, help="write (or update) this ledger")
+    parser.add_argument("--figure", type=Path, default=None, help="draw the runs over training into this PNG")
     a = parser.parse_args(argv)
     if a.states < 1:
         raise ValueError(f"--states: must be >= 1, got {a.states}")
     if a.samples < 4:
         raise ValueError(f"--samples: must be >= 4 (the kNN estimate's k = 3 neighbours), got {a.samples}")
+    if a.episodes < 0:
+        raise ValueError(f"--episodes: must be >= 0 (0: no final evaluation), got {a.episodes}")
     torch.set_num_threads(1)
-    records = [measure(run, a.states, a.samples) for run in a.runs]
+    records = [measure(run, a.states, a.samples, a.episodes) for run in a.runs]
     env_ids = {r["env_id"] for r in records}
     if len(env_ids) != 1:
         raise ValueError(f"runs: compare runs of one task, got {sorted(env_ids)}")
@@ -138,19 +184,24 @@ def main(argv=None) -> int:
     if a.ledger:
         env_id = env_ids.pop()
         book = common.read_ledger(a.ledger, env_id)
-        kept = [r for r in book["runs"] if r["run"] not in {x["run"] for x in records}]
+        kept = [r for r in book.get("records", []) if r["run"] not in {x["run"] for x in records}]
         book.update({
             "kind": "table", "title": f"Motion-entropy estimators of the chain agents ({env_id})",
             "command": "python experiments/motion_entropy.py <run folders> --ledger " + str(a.ledger),
             "budget": (f"each run's own (env steps column); at i*: {a.states} fixed start states x {a.samples} "
                        f"motions at the location policy's most probable point, kNN: Kozachenko-Leonenko, k = 3; "
+                       f"final model: {a.episodes} deterministic episodes (reset seeds 100000 + episode); "
                        f"target entropy {TARGET:g} nats"),
             "machine": learning.machine(), "precision": ", ".join(sorted({r["precision"] or "?" for r in records})),
             "columns": list(COLUMNS),
         })  # fmt: skip
-        book["runs"] = sorted(kept + [row(r) for r in records], key=lambda r: (r["agent"], r["estimator"], r["seed"]))
+        records = sorted(kept + records, key=lambda r: (r["agent"], r["estimator"], r["seed"]))
+        book["records"], book["runs"] = records, [row(r) for r in records]  # the figure: every run of the ledger
         common.write_ledger(a.ledger, book)
         print(f"wrote {a.ledger}")
+    if a.figure:
+        plot(records, a.figure)
+        print(f"wrote {a.figure}")
     return 0
 
 

@@ -371,7 +371,7 @@ def generic_section(stem: str, book: dict) -> list[str]:
 GROUPS = (
     ("The policies inside", ("diversity_PoseAlignCubePlanar-v0", "motion_entropy_PoseAlignCubePlanar-v0", "chain_noise",
                              "td3_saturation_PoseAlignCubePlanar-v0"),
-     ()),
+     ("motion_entropy_PoseAlignCubePlanar-v0.png",)),
     ("DiffSAC on ordinary continuous control", ("diffsac_InvertedPendulum-v5", "diffsac_speed"),
      ("diffsac_invertedpendulum.png",)),
     ("How the planar policies fail", ("face_changes_PoseAlignPlanar-v0", "face_change_misses_PoseAlignPlanar-v0"),

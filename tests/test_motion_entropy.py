@@ -47,27 +47,47 @@ def test_the_agent_of_a_model_file_is_read_from_its_exp_name():
 @pytest.mark.slow
 def test_the_comparison_reads_each_run_and_writes_a_ledger_the_results_page_renders(runs, tmp_path, capsys):
     ledger = tmp_path / "motion_entropy.json"
-    argv = [str(r) for r in runs] + ["--states", "2", "--samples", "16", "--ledger", str(ledger)]
+    argv = [str(r) for r in runs] + ["--states", "2", "--samples", "16", "--episodes", "2", "--ledger", str(ledger),
+                                     "--figure", str(tmp_path / "motion_entropy.png")]
     assert motion_entropy.main(argv) == 0
     book = json.loads(ledger.read_text())
     assert book["kind"] == "table" and book["env_id"] == "PoseAlignCubePlanar-v0"
     assert [(r["agent"], r["estimator"]) for r in book["runs"]] == [("Con-HySAC", "path"), ("Diff-HySAC", "last_step")]
-    for r in book["runs"]:
-        assert set(motion_entropy.COLUMNS) <= set(r)
+    assert all(set(r) == set(motion_entropy.COLUMNS) for r in book["runs"])
+    assert [r["run"] for r in book["records"]] == [r["run"] for r in book["runs"]]
+    for r in book["records"]:
         assert 0.0 < r["alpha_m_min"] <= r["alpha_m_final"]
         assert np.isfinite(r["estimate_at_best"]) and np.isfinite(r["knn_at_best"])
         assert r["env_steps"] == 90 and 0.0 <= r["success_final"] <= 1.0
         assert r["series"]["alpha_m"] and r["series"]["motion_entropy"]
+        assert r["final_model"]["episodes"] == 2 and 0.0 <= r["final_model"]["lo"] <= r["final_model"]["hi"] <= 1.0
     # the same runs again: the same figures (seeded samples), the rows replaced, not added
     first = book["runs"]
     assert motion_entropy.main(argv) == 0
     assert json.loads(ledger.read_text())["runs"] == first
     assert "Diff-HySAC" in "\n".join(results_page.generic_section("motion_entropy", book))
     assert "at i*: estimate / kNN" in capsys.readouterr().out
+    assert (tmp_path / "motion_entropy.png").stat().st_size > 10_000
+
+
+def test_the_figure_draws_each_run_over_training(tmp_path):
+    import matplotlib.image
+
+    records = [{"agent": agent, "estimator": estimator, "seed": 1,
+                "series": {"alpha_m": [(s, 0.01 * np.exp(-s / 500)) for s in range(0, 2000, 100)],
+                           "motion_entropy": [(s, 3.0 - s / 300) for s in range(0, 2000, 100)]}}
+               for agent in ("diff_hysac", "con_hysac") for estimator in ("path", "last_step")]  # fmt: skip
+    motion_entropy.plot(records, tmp_path / "f.png")
+    image = matplotlib.image.imread(tmp_path / "f.png")
+    assert image.shape[0] > 300 and image.shape[1] > 900
+    # lines were drawn: the image is not only the white background and the axes
+    assert (image[..., :3].std(-1) > 0.1).mean() > 0.002
 
 
 def test_bad_arguments_are_named(tmp_path):
     with pytest.raises(ValueError, match="--samples: must be >= 4"):
         motion_entropy.main([str(tmp_path), "--samples", "3"])
+    with pytest.raises(ValueError, match="--episodes: must be >= 0"):
+        motion_entropy.main([str(tmp_path), "--episodes", "-1"])
     with pytest.raises(ValueError, match="holds 0 model files"):
         motion_entropy.main([str(tmp_path)])
