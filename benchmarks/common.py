@@ -8,7 +8,8 @@ also for a file run as ``python benchmarks/x.py`` (the tests have them from pyte
 ``pythonpath``).
 
 - ``load_agent``: an agent module by name, validated against the files in ``agents/``;
-- ``HYBRID_AGENTS``: the agents of the point-cloud tasks, in the order the tables list them;
+- ``HYBRID_AGENTS``: the agents of the point-cloud tasks, in the order the tables list them, and
+  ``AGENT_NAMES``, the names the tables give them;
 - ``build_actor``, ``saved_args``: a fresh actor of an agent, the ``Args`` a model was saved with;
 - ``in_scratch_folder``: where an agent's short run writes its ``runs/`` folder;
 - ``run_key``, ``read_ledger``, ``write_ledger``: the ledgers of ``docs/results/``;
@@ -46,6 +47,9 @@ def load_agent(name: str, allowed: Sequence[str] | None = None) -> ModuleType:
 
 HYBRID_AGENTS = ("hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3")
 """The agents of the point-cloud tasks, in the order the benchmarks' tables list them."""
+AGENT_NAMES = {"hacman": "HACMan", "hysac": "HySAC", "diff_hysac": "Diff-HySAC", "con_hysac": "Con-HySAC",
+               "hybrid_diff_td3": "HybridDiff-TD3", "hybrid_con_td3": "HybridCon-TD3"}  # fmt: skip
+"""The paper's name of each agent, as the tables and figures print it."""
 
 ACTOR_FIELDS = ("diffusion_steps", "consistency_steps", "chain_noise", "min_std")
 """The Args fields an agent passes to its Actor after (net, N), in this order, where it has them."""

@@ -77,7 +77,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import launchers, learning
-from benchmarks.common import HYBRID_AGENTS, ROOT, read_ledger, write_ledger
+from benchmarks.common import AGENT_NAMES, HYBRID_AGENTS, ROOT, read_ledger, write_ledger
 
 ENV_ID = "PoseAlign6D-v0"
 """Table 1's task: train on the train split with 6D goals."""
@@ -88,8 +88,6 @@ SPLITS = ("train", "unseen_instance", "unseen_category")
 COLUMNS = ("unseen_category", "unseen_instance", "train")
 """The table's columns, in the paper's order (the paper has no train column)."""
 
-NAMES = {"hacman": "HACMan", "hysac": "HySAC", "diff_hysac": "Diff-HySAC", "con_hysac": "Con-HySAC",
-         "hybrid_diff_td3": "HybridDiff-TD3", "hybrid_con_td3": "HybridCon-TD3"}  # fmt: skip
 
 PAPER = {
     "source": "Diff-HySAC (Le et al., RA-L 2025), Table 1",
@@ -406,7 +404,7 @@ def summarise(book: dict) -> dict:
         precisions.setdefault(agent, set()).add(precision)
     rank = {a: i for i, a in enumerate(HYBRID_AGENTS)}
     for (agent, precision), group in sorted(groups.items(), key=lambda kv: (rank.get(kv[0][0], 99), kv[0])):
-        label = NAMES.get(agent, agent) + (f" ({precision})" if len(precisions[agent]) > 1 else "")
+        label = AGENT_NAMES.get(agent, agent) + (f" ({precision})" if len(precisions[agent]) > 1 else "")
         seeds = sorted(r["seed"] for r in group)
         row = summarise_row(label, agent, "learned", [r["splits"] for r in group], book["episodes"], seeds)
         row.update(precision=precision, env_steps=sorted({r.get("env_steps") for r in group}, key=str),
@@ -518,7 +516,7 @@ def markdown(book: dict, level: str = "###") -> list[str]:
     learned = [r for r in book["runs"] if r.get("eval_success")]
     if learned:
         out += ["Learning runs: " + "; ".join(
-            f"{NAMES.get(r['agent'], r['agent'])} seed {r['seed']} ({r['precision']}): "
+            f"{AGENT_NAMES.get(r['agent'], r['agent'])} seed {r['seed']} ({r['precision']}): "
             f"{'finished' if r.get('finished') else 'running'} at {_steps(r.get('env_steps'))} env steps"
             + (f", {r['wall_time_s'] / 3600:.2f} h" if r.get("wall_time_s") else "")
             + f", `{r.get('machine', 'not recorded')}`" for r in learned)

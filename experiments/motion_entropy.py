@@ -116,7 +116,7 @@ def row(r: dict) -> dict:
     wall = r["wall_time_s"]
     return {
         "run": r["run"],
-        "agent": {"diff_hysac": "Diff-HySAC", "con_hysac": "Con-HySAC"}[r["agent"]],
+        "agent": common.AGENT_NAMES[r["agent"]],
         "estimator": r["estimator"],
         "env steps": r["env_steps"],
         "alpha_m final (min)": f"{r['alpha_m_final']:.2g} ({r['alpha_m_min']:.2g})",
@@ -140,11 +140,10 @@ def plot(records: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     colours = {"diff_hysac": "tab:blue", "con_hysac": "tab:orange"}
-    names = {"diff_hysac": "Diff-HySAC", "con_hysac": "Con-HySAC"}
     styles = {"path": "--", "last_step": "-"}
     fig, (ax_alpha, ax_est) = plt.subplots(1, 2, figsize=(10, 3.6), constrained_layout=True)
     for r in records:
-        label = f"{names.get(r['agent'], r['agent'])}, {r['estimator']} (seed {r['seed']})"
+        label = f"{common.AGENT_NAMES.get(r['agent'], r['agent'])}, {r['estimator']} (seed {r['seed']})"
         for ax, key in ((ax_alpha, "alpha_m"), (ax_est, "motion_entropy")):
             steps, values = zip(*r["series"][key])
             ax.plot(steps, values, styles.get(r["estimator"], ":"), color=colours.get(r["agent"]), label=label, lw=1.2)

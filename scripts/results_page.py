@@ -30,14 +30,14 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
+from benchmarks.common import AGENT_NAMES
+
 ROOT = Path(__file__).resolve().parents[1]
 LEDGERS = ROOT / "docs" / "results"
 PAGE = ROOT / "docs" / "results.md"
 README = ROOT / "README.md"
 
 AGENTS = ("hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3")
-NAMES = {"hacman": "HACMan", "hysac": "HySAC", "diff_hysac": "Diff-HySAC", "con_hysac": "Con-HySAC",
-         "hybrid_diff_td3": "HybridDiff-TD3", "hybrid_con_td3": "HybridCon-TD3"}  # fmt: skip
 SPLITS = ("train", "unseen_instance", "unseen_category")
 HEADLINE_TASKS = ("PoseAlignCubePlanar-v0", "PoseAlignPlanar-v0")  # the README headline's two columns
 TASKS = (*HEADLINE_TASKS, "PoseAlign6D-v0")
@@ -156,7 +156,7 @@ def learning_section(books: dict, env_id: str) -> list[str]:
     header += ["code", "checkpoints"]
     rows = []
     for r in runs:
-        row = [NAMES.get(r["agent"], r["agent"]), r["seed"], r.get("precision"), r.get("torch_threads", 1),
+        row = [AGENT_NAMES.get(r["agent"], r["agent"]), r["seed"], r.get("precision"), r.get("torch_threads", 1),
                f"`{machine_of(r)}`", "yes" if r.get("finished") else "no",
                f"{(r.get('env_steps') or 0) // 1000}k" if r.get("env_steps") else None,
                _f2(r.get("final_eval_success"))]  # fmt: skip
@@ -182,7 +182,7 @@ def learning_section(books: dict, env_id: str) -> list[str]:
         rows = []
         for r in series:
             by_step = dict((s, v) for s, v in r["eval_success"])
-            rows.append([NAMES.get(r["agent"], r["agent"]), r["seed"], r.get("precision")]
+            rows.append([AGENT_NAMES.get(r["agent"], r["agent"]), r["seed"], r.get("precision")]
                         + [_f2(by_step.get(s)) for s in steps])  # fmt: skip
         out += table(["agent", "seed", "precision"] + [f"{s // 1000}k" for s in steps], rows) + [""]
     return out
@@ -273,7 +273,7 @@ def final_section(books: dict, env_id: str) -> list[str]:
     rows = []
     for r in runs:
         train = r["splits"].get("train")
-        rows.append([NAMES[r["agent"]], r["seed"], r["precision"], f"`{machine_of(r)}`", r["episodes"]]
+        rows.append([AGENT_NAMES[r["agent"]], r["seed"], r["precision"], f"`{machine_of(r)}`", r["episodes"]]
                     + [rate(*r["splits"][s][:2]) if s in r["splits"] else None for s in splits]
                     + [None if train is None or train[2] is None else f"{100 * train[2]:.1f} cm"])  # fmt: skip
     out += table(header, rows) + [""]
@@ -286,7 +286,7 @@ def final_section(books: dict, env_id: str) -> list[str]:
         distance = None if train is None or train[2] is None else f"{100 * train[2]:.1f} cm"
         if distance is None and printed and precision == "bf16" and agent in printed["figure"]:
             distance = f"{printed['figure'][agent]:.1f} cm (as summarised then)"
-        rows.append([NAMES[agent], precision, episodes, ", ".join(map(str, entry["seeds"]))]
+        rows.append([AGENT_NAMES[agent], precision, episodes, ", ".join(map(str, entry["seeds"]))]
                     + [rate(*entry[s][:2]) if s in entry else None for s in splits] + [distance])  # fmt: skip
     out += table(["agent", "precision", "episodes", "seeds"] + [s.replace("_", " ") for s in splits]
                  + ["final distance (train)"], rows) + [""]  # fmt: skip
@@ -313,7 +313,7 @@ def headline(books: dict) -> list[str]:
     rows = []
     for agent in AGENTS:
         c, p = cube.get((agent, "bf16", 200)), planar.get((agent, "bf16", 96))
-        rows.append([NAMES[agent],
+        rows.append([AGENT_NAMES[agent],
                      None if c is None else f"{rate(*c['train'][:2])} ({len(c['seeds'])})",
                      None if p is None else f"{' / '.join(f'{p[s][0] / p[s][1]:.2f}' for s in SPLITS)} "
                                             f"({len(p['seeds'])})"])  # fmt: skip
