@@ -95,8 +95,8 @@ class Args(RunArgs):
     """floor of the std of the Gaussian around every consistency output (every std that enters a log-prob)"""
     actor_grad_clip: float = 1.0
     """max gradient norm of the actor (as agents/diff_hysac.py; 0: no clip)"""
-    motion_entropy: Literal["path", "last_step"] = "path"
-    """the motion entropy estimate: path (the paper's: the sampler's path log-likelihood / n) or last_step (the last step's Gaussian with the tanh Jacobian: a lower bound on the executed motion's entropy); docs/agents.md"""
+    motion_entropy: Literal["path", "last_step"] = "last_step"
+    """the motion entropy estimate: last_step (the last step's Gaussian with the tanh Jacobian: a lower bound on the executed motion's entropy; the default, as on the cube it keeps alpha_m and the executed motion on target at no cost in success) or path (the paper's: the sampler's path log-likelihood / n); docs/agents.md"""
 
 
 # ----------------------------------------------------------------------------------- networks

@@ -62,13 +62,14 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
-def evaluate_model(agent_name: str, model: Path, episodes: int, threads: int) -> dict:
+def evaluate_model(agent_name: str, model: Path, episodes: int, threads: int, mode: str = "deterministic") -> dict:
     """{split: {"success": [0/1 per episode], "distance": [m per episode], "objects": [name per
-    episode]}} of one saved model, through the agent's own --eval-only (in a scratch folder)."""
+    episode]}} of one saved model, through the agent's own --eval-only (in a scratch folder);
+    ``mode``: the agent's --eval-mode, "deterministic" or "stochastic"."""
     agent = load_agent(agent_name, AGENTS)
     # absolute: the evaluation runs in a scratch folder, where a relative path names nothing
     argv = ["--load-model", str(Path(model).resolve()), "--eval-only", "--eval-episodes", str(episodes)]
-    argv += ["--torch-threads", str(threads)]
+    argv += ["--torch-threads", str(threads), "--eval-mode", mode]
     args = parse_args(agent.Args, argv)
     with in_scratch_folder(), contextlib.redirect_stdout(io.StringIO()):
         ((_, results),) = agent.train(args)["eval"]

@@ -21,9 +21,10 @@ that makes the agent max-entropy is then effectively off. This experiment reads 
   nats high at the box's faces), each averaged over the states;
 - the final evaluation's success and the mean of the last three evaluations (the curve's noise
   is a few episodes), env steps, wall time, updates/s, machine and precision (``read_run``);
-- the final model's deterministic success on ``--episodes`` episodes with its Wilson 95 % interval
-  (``benchmarks/final_eval.py``'s evaluation, the agent's own ``--eval-only``; the runs' own
-  evaluations are 20 episodes, whose interval cannot tell 0.75 from 0.95).
+- the final model's success on ``--episodes`` episodes with its Wilson 95 % interval, of the
+  deterministic policy and of the stochastic one (``benchmarks/final_eval.py``'s evaluation, the
+  agent's own ``--eval-only --eval-mode``; the runs' own evaluations are 20 deterministic
+  episodes, whose interval cannot tell 0.75 from 0.95).
 
     python experiments/motion_entropy.py runs/PoseAlignCubePlanar-v0__diff_hysac_path__1__* \\
         runs/PoseAlignCubePlanar-v0__diff_hysac_last_step__1__* --ledger docs/results/motion_entropy_PoseAlignCubePlanar-v0.json \\
@@ -52,7 +53,12 @@ AGENTS = ("diff_hysac", "con_hysac")
 TARGET = -3.0  # -|A| nats: the motion's target entropy in both agents
 COLUMNS = ("run", "agent", "estimator", "env steps", "alpha_m final (min)", "estimate final (target -3)",
            "at i*: estimate / kNN of the executed motion", "success final (last 3 evals)",
-           "final model: success [95 %] (episodes)", "wall time", "updates/s")  # fmt: skip
+           "final model: success [95 %] (episodes)", "stochastic: success [95 %]", "wall time",
+           "updates/s")  # fmt: skip
+EVAL_MODES = {"deterministic": "final_model", "stochastic": "final_model_stochastic"}
+"""The final model's two evaluations and their record fields: the deterministic policy (the
+noise-free chain) and the stochastic one (the chain as it explores). An estimator changes the
+chain's noise, so the noise-free chain alone could hide what it did to the policy that is run."""
 
 
 @torch.no_grad()
@@ -88,11 +94,11 @@ def measure(run: Path, states: int, samples: int, episodes: int) -> dict:
     env = gym.make(args.env_id, **env_kwargs(args))
     own, knn = entropy_at_best(module, args, actor, env, states, samples)
     env.close()
-    final = None
-    if episodes:
-        results = final_eval.evaluate_model(name, models[0], episodes, threads=1)
-        final = final_eval.summarise([x for r in results.values() for x in r["success"]],
-                                     [x for r in results.values() for x in r["distance"]])  # fmt: skip
+    finals = dict.fromkeys(EVAL_MODES.values())
+    for mode, slot in EVAL_MODES.items() if episodes else ():
+        results = final_eval.evaluate_model(name, models[0], episodes, threads=1, mode=mode)
+        finals[slot] = final_eval.summarise([x for r in results.values() for x in r["success"]],
+                                            [x for r in results.values() for x in r["distance"]])  # fmt: skip
     info = learning.read_run(run, series_tags=("losses/alpha_m", "losses/motion_entropy"))
     alpha = [v for _, v in info["series"]["losses/alpha_m"]]
     estimate = [v for _, v in info["series"]["losses/motion_entropy"]]
@@ -103,7 +109,7 @@ def measure(run: Path, states: int, samples: int, episodes: int) -> dict:
         "run": run.name, "agent": name, "estimator": args.motion_entropy, "env_id": args.env_id, "seed": args.seed,
         "env_steps": info.get("env_steps"), "alpha_m_final": alpha[-1], "alpha_m_min": min(alpha),
         "estimate_final": estimate[-1], "estimate_at_best": own, "knn_at_best": knn,
-        "success_final": evals[-1], "success_last3": float(np.mean(evals[-3:])), "final_model": final,
+        "success_final": evals[-1], "success_last3": float(np.mean(evals[-3:])), **finals,
         "wall_time_s": info.get("wall_time_s"), "updates_per_s": info.get("updates_per_s"),
         "precision": info.get("precision"), "code_version": info.get("code_version"),
         "series": {"alpha_m": info["series"]["losses/alpha_m"], "motion_entropy": info["series"]["losses/motion_entropy"]},
@@ -125,6 +131,9 @@ def row(r: dict) -> dict:
         "success final (last 3 evals)": f"{r['success_final']:.2f} ({r['success_last3']:.2f})",
         "final model: success [95 %] (episodes)": (
             f"{f['success']:.2f} [{f['lo']:.2f}, {f['hi']:.2f}] ({f['episodes']})" if (f := r["final_model"]) else None
+        ),
+        "stochastic: success [95 %]": (
+            f"{f['success']:.2f} [{f['lo']:.2f}, {f['hi']:.2f}]" if (f := r.get("final_model_stochastic")) else None
         ),
         "wall time": f"{wall / 3600:.1f} h" if wall else None,
         "updates/s": f"{r['updates_per_s']:.2f}" if r.get("updates_per_s") else None,
@@ -161,7 +170,7 @@ def main(argv=None) -> int:
     parser.add_argument("--states", type=int, default=20, help="fixed start states (reset seeds 0..n-1)")
     parser.add_argument("--samples", type=int, default=256, help="motions sampled per state at i*")
     parser.add_argument("--episodes", type=int, default=200,
-                        help="episodes of the final model's deterministic evaluation (0: none)")  # fmt: skip
+                        help="episodes of each of the final model's evaluations, deterministic and stochastic (0: none)")  # fmt: skip
     parser.add_argument("--ledger", type=Path, default=None, help="write (or update) this ledger")
     parser.add_argument("--figure", type=Path, default=None, help="draw the runs over training into this PNG")
     a = parser.parse_args(argv)
@@ -189,7 +198,8 @@ def main(argv=None) -> int:
             "command": "python experiments/motion_entropy.py <run folders> --ledger " + str(a.ledger),
             "budget": (f"each run's own (env steps column); at i*: {a.states} fixed start states x {a.samples} "
                        f"motions at the location policy's most probable point, kNN: Kozachenko-Leonenko, k = 3; "
-                       f"final model: {a.episodes} deterministic episodes (reset seeds 100000 + episode); "
+                       f"final model: {a.episodes} episodes (reset seeds 100000 + episode) of the deterministic policy "
+                       f"and as many of the stochastic one; "
                        f"target entropy {TARGET:g} nats"),
             "machine": learning.machine(), "precision": ", ".join(sorted({r["precision"] or "?" for r in records})),
             "columns": list(COLUMNS),

@@ -254,6 +254,11 @@ def test_final_eval_is_the_agents_own_eval_only_and_writes_nothing_into_runs(tmp
     assert got["train"]["objects"] == ["cube"] * 3
     s = final_eval.summarise(got["train"]["success"], got["train"]["distance"])
     assert s["episodes"] == 3 and s["lo"] <= s["success"] <= s["hi"]
+    # the stochastic policy: the agent's own --eval-mode stochastic, episode for episode
+    got = final_eval.evaluate_model("hacman", model, episodes=3, threads=1, mode="stochastic")
+    ((_, own),) = agent.train(small_args(agent, load_model=str(model), eval_only=True, eval_episodes=3,
+                                         eval_mode="stochastic"))["eval"]  # fmt: skip
+    assert got["train"] == {k: own["train"][k] for k in ("success", "distance", "objects")}
 
 
 def test_plot_curves_prints_the_right_end_over_the_seeds_there_and_writes_the_png(tmp_path, monkeypatch, capsys):

@@ -60,7 +60,8 @@ def test_the_comparison_reads_each_run_and_writes_a_ledger_the_results_page_rend
         assert np.isfinite(r["estimate_at_best"]) and np.isfinite(r["knn_at_best"])
         assert r["env_steps"] == 90 and 0.0 <= r["success_final"] <= 1.0
         assert r["series"]["alpha_m"] and r["series"]["motion_entropy"]
-        assert r["final_model"]["episodes"] == 2 and 0.0 <= r["final_model"]["lo"] <= r["final_model"]["hi"] <= 1.0
+        for slot in ("final_model", "final_model_stochastic"):  # the deterministic policy and the stochastic one
+            assert r[slot]["episodes"] == 2 and 0.0 <= r[slot]["lo"] <= r[slot]["success"] <= r[slot]["hi"] <= 1.0
     # the same runs again: the same figures (seeded samples), the rows replaced, not added
     first = book["runs"]
     assert motion_entropy.main(argv) == 0
