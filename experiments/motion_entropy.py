@@ -141,21 +141,25 @@ def row(r: dict) -> dict:
 
 
 def plot(records: list[dict], path: Path) -> None:
-    """Two panels over env steps, one line per ``measure`` record (colour: agent, style: estimator): the motion
-    temperature alpha_m (log scale) and the estimate it is tuned on, with the target TARGET."""
+    """Two panels over env steps, one line per ``measure`` record (colour: agent, darker for a later
+    seed; style: estimator): the motion temperature alpha_m (log scale) and the estimate it is tuned
+    on, with the target TARGET."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colours = {"diff_hysac": "tab:blue", "con_hysac": "tab:orange"}
+    colours = {"diff_hysac": plt.get_cmap("Blues"), "con_hysac": plt.get_cmap("Oranges")}
+    seeds = sorted({r["seed"] for r in records})
+    shade = {s: 0.75 + 0.25 * i / max(1, len(seeds) - 1) for i, s in enumerate(seeds)}  # seed -> colour-map value
     styles = {"path": "--", "last_step": "-"}
     fig, (ax_alpha, ax_est) = plt.subplots(1, 2, figsize=(10, 3.6), constrained_layout=True)
     for r in records:
         label = f"{common.AGENT_NAMES.get(r['agent'], r['agent'])}, {r['estimator']} (seed {r['seed']})"
         for ax, key in ((ax_alpha, "alpha_m"), (ax_est, "motion_entropy")):
             steps, values = zip(*r["series"][key])
-            ax.plot(steps, values, styles.get(r["estimator"], ":"), color=colours.get(r["agent"]), label=label, lw=1.2)
+            ax.plot(steps, values, styles.get(r["estimator"], ":"), label=label, lw=1.2,
+                    color=colours[r["agent"]](shade[r["seed"]]) if r["agent"] in colours else None)
     ax_alpha.set(yscale="log", xlabel="env steps", ylabel="alpha_m", title="motion temperature")
     ax_est.axhline(TARGET, color="k", lw=0.8, ls=":", label=f"target {TARGET:g}")
     ax_est.set(xlabel="env steps", ylabel="nats", title="the estimate alpha_m is tuned on")
