@@ -116,6 +116,11 @@ def measure(run: Path, states: int, samples: int, episodes: int) -> dict:
     }  # fmt: skip
 
 
+def interval(f: dict | None) -> str | None:
+    """"success [lo, hi]" of a ``final_eval.summarise`` result, None for none."""
+    return None if f is None else f"{f['success']:.2f} [{f['lo']:.2f}, {f['hi']:.2f}]"
+
+
 def row(r: dict) -> dict:
     """The ledger's display row of ``measure``'s record: the columns of ``COLUMNS`` only (the raw
     record, with its series, is kept beside it under the ledger's "records")."""
@@ -129,12 +134,8 @@ def row(r: dict) -> dict:
         "estimate final (target -3)": f"{r['estimate_final']:.2f}",
         "at i*: estimate / kNN of the executed motion": f"{r['estimate_at_best']:.2f} / {r['knn_at_best']:.2f}",
         "success final (last 3 evals)": f"{r['success_final']:.2f} ({r['success_last3']:.2f})",
-        "final model: success [95 %] (episodes)": (
-            f"{f['success']:.2f} [{f['lo']:.2f}, {f['hi']:.2f}] ({f['episodes']})" if (f := r["final_model"]) else None
-        ),
-        "stochastic: success [95 %]": (
-            f"{f['success']:.2f} [{f['lo']:.2f}, {f['hi']:.2f}]" if (f := r.get("final_model_stochastic")) else None
-        ),
+        "final model: success [95 %] (episodes)": f"{interval(f)} ({f['episodes']})" if (f := r["final_model"]) else None,
+        "stochastic: success [95 %]": interval(r["final_model_stochastic"]),
         "wall time": f"{wall / 3600:.1f} h" if wall else None,
         "updates/s": f"{r['updates_per_s']:.2f}" if r.get("updates_per_s") else None,
     }
@@ -155,11 +156,11 @@ def plot(records: list[dict], path: Path) -> None:
     styles = {"path": "--", "last_step": "-"}
     fig, (ax_alpha, ax_est) = plt.subplots(1, 2, figsize=(10, 3.6), constrained_layout=True)
     for r in records:
-        label = f"{common.AGENT_NAMES.get(r['agent'], r['agent'])}, {r['estimator']} (seed {r['seed']})"
+        label = f"{common.AGENT_NAMES[r['agent']]}, {r['estimator']} (seed {r['seed']})"
         for ax, key in ((ax_alpha, "alpha_m"), (ax_est, "motion_entropy")):
             steps, values = zip(*r["series"][key])
-            ax.plot(steps, values, styles.get(r["estimator"], ":"), label=label, lw=1.2,
-                    color=colours[r["agent"]](shade[r["seed"]]) if r["agent"] in colours else None)
+            ax.plot(steps, values, styles[r["estimator"]], label=label, lw=1.2,
+                    color=colours[r["agent"]](shade[r["seed"]]))
     ax_alpha.set(yscale="log", xlabel="env steps", ylabel="alpha_m", title="motion temperature")
     ax_est.axhline(TARGET, color="k", lw=0.8, ls=":", label=f"target {TARGET:g}")
     ax_est.set(xlabel="env steps", ylabel="nats", title="the estimate alpha_m is tuned on")

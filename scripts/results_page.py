@@ -31,13 +31,13 @@ from collections import defaultdict
 from pathlib import Path
 
 from benchmarks.common import AGENT_NAMES
+from benchmarks.common import HYBRID_AGENTS as AGENTS  # the order the tables list the agents in
 
 ROOT = Path(__file__).resolve().parents[1]
 LEDGERS = ROOT / "docs" / "results"
 PAGE = ROOT / "docs" / "results.md"
 README = ROOT / "README.md"
 
-AGENTS = ("hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3")
 SPLITS = ("train", "unseen_instance", "unseen_category")
 HEADLINE_TASKS = ("PoseAlignCubePlanar-v0", "PoseAlignPlanar-v0")  # the README headline's two columns
 TASKS = (*HEADLINE_TASKS, "PoseAlign6D-v0")
