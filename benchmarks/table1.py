@@ -10,6 +10,9 @@
     # a cheaper planner row: its first 20 episodes per split (cached in the ledger, so a later
     # run with more only adds the missing ones)
     python benchmarks/table1.py --budget cpu --planner-episodes 20
+    # evaluate the finished models and the pusher again (not the runs) and say whether every
+    # episode repeats the ledger's, e.g. on another machine
+    python benchmarks/table1.py --budget cpu --agents hacman --seeds 1 --no-train --reevaluate learned scripted_pusher
 
 The protocol, step by step:
 
@@ -30,7 +33,8 @@ The protocol, step by step:
    prefix of a longer one. It is written once to ``<runs-dir>/table1_<budget>/protocol_<n>.json``.
 3. Evaluation. Each final model, deterministic, by the agent itself: ``python agents/<agent>.py
    --load-model M --eval-only --eval-protocol P --eval-out O`` (through the launcher, in a
-   scratch folder); every episode's success and final distance go to the ledger.
+   scratch folder); every episode's success, final distance and ``physics_error`` (the env's
+   message when a diverged simulation ended it, else "") go to the ledger.
 4. References on the same episodes, in this process (or ``--jobs`` worker processes): the scripted
    planar pusher (``nonprehensile_gym.policies.planar_push_policy``, its tie-breaking generator
    seeded with the episode's seed) and the privileged oracle search planner
@@ -51,12 +55,13 @@ The protocol, step by step:
    labelled with the paper's budget (200 runs, 200k env steps, PointNet++ on a GPU); success on
    goals that need a face change vs the same face; success per category; the failures (final
    distance of the failed episodes, near misses within twice the success distance, the share of
-   invalid pokes where it is recorded); and the learning curves (success vs env steps, mean and
+   invalid pokes and the episodes a diverged simulation ended, where recorded); and the learning curves (success vs env steps, mean and
    spread over seeds, ``scripts/plot_curves.py``) to ``--plot``.
 
 A run or an evaluation that failed (with Ray: after its retries) is left out of the table, named,
 and makes the command exit with status 1 after the ledger of the others is written; running the
-command again continues it.
+command again continues it. Several commands may run at once (e.g. one per agent): each merges its
+rows into the ledger as it is when it writes (under a lock), so none loses another's.
 
 Budgets (``--budget``): ``cpu``: ``--preset cpu`` (tiny PointNet, 200 + 200 points, 0.5 updates
 per env step, 50k env steps, checkpoints every 2500); ``paper``: ``--preset paper`` (PointNet++,
@@ -67,6 +72,7 @@ machinery (160 env steps, 32 points, the tiny net, 2 episodes per split).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import sys
@@ -284,14 +290,17 @@ def reference_episode(job: tuple) -> dict:
             "wall_s": round(time.perf_counter() - start, 2)}  # fmt: skip
 
 
-EPISODE_FIELDS = ("success", "distance", "pokes", "invalid_pokes", "face_changed", "simulated_pokes", "wall_s")
-"""Per-episode lists of a reference row's split (beside "objects" and "seeds")."""
+EPISODE_FIELDS = ("success", "distance", "pokes", "invalid_pokes", "face_changed", "simulated_pokes",
+                  "physics_error", "wall_s")  # fmt: skip
+"""Per-episode lists of a reference row's split (beside "objects" and "seeds"); a field that an older
+ledger's episode lacks is None there ("physics_error": "" for none, the env's message for a
+diverged simulation)."""
 
 
 def reference_split(records: list[dict]) -> dict:
     """A row's split from episode records, in their order: {"objects", "seeds", field: [...]}."""
     out = {"objects": [r["object"] for r in records], "seeds": [r["seed"] for r in records]}
-    out.update({f: [r[f] for r in records] for f in EPISODE_FIELDS})
+    out.update({f: [r.get(f) for r in records] for f in EPISODE_FIELDS})
     return out
 
 
@@ -310,7 +319,6 @@ def cached_episodes(row: dict | None, config: dict) -> dict[tuple, dict]:
 def run_references(jobs: list[tuple], workers: int) -> list[dict]:
     """reference_episode of every job, in order, in ``workers`` processes (1: this one); progress on
     stderr."""
-    import contextlib
     import multiprocessing
 
     done = []
@@ -344,12 +352,14 @@ def summarise_row(label: str, method: str, kind: str, splits: list[dict], episod
     "distance", ...}} each; episodes: the ledger's protocol table, {split: [[object, seed, category,
     needs face change, start tilt], ...]}). Success with its Wilson 95 % interval per split, on
     face-change goals and same-face goals, per category; the failed episodes' final distance
-    (cm: quartiles), near misses (< twice the success distance) and invalid pokes (where recorded)."""
+    (cm: quartiles), near misses (< twice the success distance), invalid pokes and diverged
+    simulations (where recorded; a diverged episode's distance, read from the broken state, is left
+    out of the distances)."""
     from nonprehensile_gym.reward import SUCCESS_DISTANCE
 
     row = {"label": label, "method": method, "kind": kind, "seeds": seeds, "splits": {}, "face": {},
            "categories": {}}  # fmt: skip
-    failures, invalid, pokes = [], 0, 0
+    failures, invalid, pokes, diverged = [], 0, 0, 0
     near = need = 0
     for split in COLUMNS:
         parts = [s[split] for s in splits if split in s]
@@ -367,19 +377,24 @@ def summarise_row(label: str, method: str, kind: str, splits: list[dict], episod
         for ok, key in zip(success, keys):
             cats.setdefault(info[key][0], []).append(ok)
         row["categories"][split] = {c: [round(sum(v)), len(v)] for c, v in sorted(cats.items())}
-        for ok, d, key in zip(success, distance, keys):
-            if not ok:
+        errors = [e for p in parts for e in p.get("physics_error") or [None] * len(p["success"])]
+        for ok, d, key, error in zip(success, distance, keys, errors):
+            if error:
+                diverged += 1
+            elif not ok:
                 failures.append(d)
                 near += d < 2 * SUCCESS_DISTANCE
-                need += info[key][1]
+            need += not ok and info[key][1]
         if all("invalid_pokes" in p for p in parts):
             invalid += sum(x for p in parts for x in p["invalid_pokes"])
             pokes += sum(x for p in parts for x in p["pokes"])
     recorded = all("invalid_pokes" in s[split] for s in splits for split in s)
+    errors_recorded = all(e is not None for s in splits for split in s for e in s[split].get("physics_error") or [None])
     q = np.percentile(failures, [25, 50, 75]) if failures else [None] * 3
-    row["failures"] = {"n": len(failures), "p25_cm": _cm(q[0]), "median_cm": _cm(q[1]), "p75_cm": _cm(q[2]),
-                       "near_miss": int(near), "needs_face_change": int(need),
-                       "invalid_poke_share": round(invalid / pokes, 4) if recorded and pokes else None}  # fmt: skip
+    row["failures"] = {"n": len(failures) + diverged, "p25_cm": _cm(q[0]), "median_cm": _cm(q[1]),
+                       "p75_cm": _cm(q[2]), "near_miss": int(near), "needs_face_change": int(need),
+                       "invalid_poke_share": round(invalid / pokes, 4) if recorded and pokes else None,
+                       "diverged": diverged if errors_recorded else None}  # fmt: skip
     return row
 
 
@@ -503,16 +518,19 @@ def markdown(book: dict, level: str = "###") -> list[str]:
     out += [f"{level}# How the final models fail", "",
             "Over the failed episodes of all splits: the final distance (cm: median [quartiles]), near misses "
             "(final distance under twice the 3 cm success distance), failures on goals that need a face change, "
-            "and the share of all the row's pokes that were invalid (the pre-contact pose in collision or out of "
-            "reach: the env ran no motion; 'not recorded' where the row's records lack the count).", ""]  # fmt: skip
+            "the share of all the row's pokes that were invalid (the pre-contact pose in collision or out of "
+            "reach: the env ran no motion), and the episodes that a diverged simulation ended (the env's "
+            "`physics_error`: a failure of the physics, not of the policy; left out of the distances). 'not "
+            "recorded' where the row's records lack the count.", ""]  # fmt: skip
     body = []
     for r in rows:
         f = r["failures"]
         dist = "-" if f["median_cm"] is None else f"{f['median_cm']:.1f} [{f['p25_cm']:.1f}, {f['p75_cm']:.1f}]"
         share = "not recorded" if f["invalid_poke_share"] is None else f"{f['invalid_poke_share']:.2f}"
-        body.append([r["label"], f["n"], dist, f["near_miss"], f["needs_face_change"], share])
+        diverged = "not recorded" if f.get("diverged") is None else f["diverged"]
+        body.append([r["label"], f["n"], dist, f["near_miss"], f["needs_face_change"], share, diverged])
     out += _table(["method", "failures", "final distance (cm)", "near misses", "needed a face change",
-                   "invalid pokes"], body) + [""]  # fmt: skip
+                   "invalid pokes", "diverged"], body) + [""]  # fmt: skip
     learned = [r for r in book["runs"] if r.get("eval_success")]
     if learned:
         out += ["Learning runs: " + "; ".join(
@@ -525,6 +543,34 @@ def markdown(book: dict, level: str = "###") -> list[str]:
 
 
 # --- the command --------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def ledger_lock(work: Path):
+    """Holds an exclusive lock (``<work>/ledger.lock``) while one command reads, merges and writes the
+    ledger, so that commands that run at once (one per agent, say) never write over each other."""
+    import fcntl
+
+    work.mkdir(parents=True, exist_ok=True)
+    with open(work / "ledger.lock", "w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def merge_into(current: dict, header: dict, rows: dict, refs: dict, protocol: dict, found: dict) -> dict:
+    """The ledger to write: ``header`` (budget, protocol, command, ...), the ledger's runs as they are
+    now (``current``, read under the lock) with this command's ``rows`` ({(agent, seed, precision):
+    record}) in their place, this command's references ``refs``, the protocol's episode table
+    (``episode_table`` from the pusher's episodes run now, ``found``, or the ledger's), and the summary."""
+    runs = {(r["agent"], r["seed"], r["precision"]): r for r in current.get("runs", [])}
+    runs.update(rows)
+    book = {**header, "episodes": episode_table(protocol, found, current.get("episodes", {})), "references": refs,
+            "runs": sorted(runs.values(), key=lambda r: (HYBRID_AGENTS.index(r["agent"]), r["seed"], r["precision"]))}  # fmt: skip
+    book["summary"] = summarise(book)
+    return book
 
 
 def ledger_file(folder: Path, budget: str) -> Path:
@@ -567,11 +613,13 @@ policy's (the paper's Table 1 does not say which it used), the stochastic one, a
 Fig. 2 executes it, is reported beside it."""
 
 
-def evaluate_final_models(a, jobs, kept: dict, protocol: dict, protocol_path: Path, work: Path, here: str) -> dict:
+def evaluate_final_models(a, jobs, kept: dict, protocol: dict, protocol_path: Path, work: Path, here: str,
+                          again: bool = False) -> dict:
     """{(agent, seed, precision): ledger record} of the requested runs found in their folders: a
     finished one with its final model's evaluation on the protocol (``EvalJob`` through the
-    launcher, or the ledger's when the same model was evaluated on the same protocol); a running one
-    with its series only, unless the ledger holds a finished result of it (a restart does not erase it)."""
+    launcher, or the ledger's when the same model was evaluated on the same protocol, unless
+    ``again``: then evaluated anew and compared with it); a running one with its series only, unless
+    the ledger holds a finished result of it (a restart does not erase it)."""
     sha = digest(protocol)
     rows, evals = {}, []
     for job in jobs:
@@ -589,7 +637,7 @@ def evaluate_final_models(a, jobs, kept: dict, protocol: dict, protocol_path: Pa
         same = old.get("model_sha256") == record["model_sha256"] and old.get("protocol_sha256") == sha
         rows[key] = record
         for mode, slot in EVAL_MODES.items():  # the deterministic policy and the stochastic one
-            if same and old.get(slot):
+            if same and old.get(slot) and not again:
                 print(f"{job.agent} seed {job.seed}: the {mode} evaluation of this model on this protocol is in "
                       "the ledger, reused")  # fmt: skip
                 record[slot] = old[slot]
@@ -608,27 +656,61 @@ def evaluate_final_models(a, jobs, kept: dict, protocol: dict, protocol_path: Pa
             if [list(x) for x in zip(res["objects"], res["seeds"])] != protocol[split]:
                 raise SystemExit(f"{job.out}: its {split} episodes are not the protocol's")
             res["distance"] = [round(d, 5) for d in res["distance"]]
+        old = kept.get(key, {})
+        if old.get(slot) and old.get("model_sha256") == rows[key]["model_sha256"] and old.get("protocol_sha256") == sha:
+            compare_episodes(job.name, split_episodes(old[slot]), split_episodes(results))
         rows[key][slot] = results
     return rows
 
 
-def reference_row(kind: str, config: dict, wanted: dict, old: dict | None, planner: dict, workers: int):
+def reference_row(kind: str, config: dict, wanted: dict, old: dict | None, planner: dict, workers: int,
+                  again: bool = False):
     """(the ledger's row of a reference policy on the episodes ``wanted`` ({split: [[object, seed],
     ...]}), or None for none; {(split, object, seed): record} of the episodes run now). The ledger's
-    episodes of the same ``config`` are reused, the others run (``reference_episode``)."""
+    episodes of the same ``config`` are reused, the others run (``reference_episode``); ``again``: all
+    run, and compared with the ledger's (``compare_episodes``)."""
     cached = cached_episodes(old, config)
+    if again:
+        before, cached = cached, {}
     todo = [(kind, config["env_id"], config["object_set"], split, name, seed, config["num_points"],
              config["camera_resolution"], planner)
             for split, rows in wanted.items() for name, seed in rows if (split, name, seed) not in cached]  # fmt: skip
     if todo:
         print(f"{REFERENCE_NAMES[kind]}: {len(todo)} episodes to run ({len(cached)} cached)", flush=True)
     found = {(r["split"], r["object"], r["seed"]): r for r in run_references(todo, workers)}
+    if again:
+        compare_episodes(REFERENCE_NAMES[kind], before, found)
     cached.update(found)
     if not wanted:
         return None, found
     row = {"config": config, "episodes_run": {s: len(v) for s, v in wanted.items()},
            "splits": {s: reference_split([cached[(s, n, sd)] for n, sd in v]) for s, v in wanted.items()}}  # fmt: skip
     return row, found
+
+
+def compare_episodes(name: str, before: dict, now: dict) -> bool:
+    """Whether the episodes evaluated again (``now``, {key: {"success", "distance", ...}}) repeat the
+    ledger's (``before``, the same keys where recorded) in success and final distance; prints which
+    differ. The env and the evaluation are deterministic, so a difference means another machine's
+    floating point or changed code: the new record replaces the old either way."""
+    keys = [k for k in now if k in before]
+    differ = [k for k in keys if (now[k]["success"], round(now[k]["distance"], 5))
+              != (before[k]["success"], round(before[k]["distance"], 5))]  # fmt: skip
+    if differ:
+        print(f"{name}: {len(differ)} of {len(keys)} episodes evaluated again DIFFER from the ledger's, e.g. "
+              + ", ".join(f"{k}: {before[k]['success']:.0f}/{before[k]['distance']:.5f} -> "
+                          f"{now[k]['success']:.0f}/{now[k]['distance']:.5f}" for k in differ[:3]), flush=True)  # fmt: skip
+    else:
+        print(f"{name}: the {len(keys)} episodes evaluated again repeat the ledger's, success and final distance",
+              flush=True)  # fmt: skip
+    return not differ
+
+
+def split_episodes(splits: dict) -> dict:
+    """{(split, object, seed): {"success", "distance"}} of a row's splits ({split: {"objects", "seeds",
+    "success", "distance", ...}})."""
+    return {(split, name, seed): {"success": ok, "distance": d} for split, r in splits.items()
+            for name, seed, ok, d in zip(r["objects"], r["seeds"], r["success"], r["distance"])}  # fmt: skip
 
 
 def episode_table(protocol: dict, found: dict, old: dict) -> dict:
@@ -671,6 +753,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--plot", type=Path, default=None,
                         help="the learning curves (default: table1_<budget>.png beside the ledger folder)")
     parser.add_argument("--no-train", action="store_true", help="launch no training: evaluate what has finished")
+    parser.add_argument("--reevaluate", nargs="+", default=[], choices=["learned", *REFERENCES],
+                        help="evaluate these rows again although the ledger holds their episodes (the requested "
+                             "agents' final models, the pusher, the planner), and say whether each episode "
+                             "repeats the ledger's")  # fmt: skip
     parser.add_argument("--dry-run", action="store_true", help="print what would run; launch and write nothing")
     a = parser.parse_args(argv)
     launchers.check_arguments(parser, a)
@@ -757,26 +843,25 @@ def main(argv: list[str] | None = None) -> None:
         # training (finished runs skipped, killed ones resumed)
         trained = {} if a.no_train else launchers.launch_from(a, jobs, poll_s=2.0 if a.budget == "smoke" else 5.0)
         # the final models on the protocol
-        rows = evaluate_final_models(a, jobs, kept, protocol, protocol_path, work, here)
+        rows = evaluate_final_models(a, jobs, kept, protocol, protocol_path, work, here,
+                                     again="learned" in a.reevaluate)
     # the references on the same episodes
     info = {}
     for kind, (config, wanted) in ref_plan.items():
-        refs[kind], found = reference_row(kind, config, wanted, refs.get(kind), planner_config, a.jobs)
+        refs[kind], found = reference_row(kind, config, wanted, refs.get(kind), planner_config, a.jobs,
+                                          again=kind in a.reevaluate)
         if kind == "scripted_pusher":
             info = found
         if refs[kind] is None:
             del refs[kind]
-    table = episode_table(protocol, info, book.get("episodes", {}))
 
-    book = {"env_id": ENV_ID, "kind": "table1", "budget": a.budget, "budget_text": budget.text, "command": command,
-            "machine": here,
-            "protocol": {"episodes_per_split": episodes, "sha256": protocol_sha, "rule": PROTOCOL_RULE,
-                         "object_set": object_set},
-            "paper": PAPER, "episodes": table, "references": refs,
-            "runs": sorted({**kept, **rows}.values(),
-                           key=lambda r: (HYBRID_AGENTS.index(r["agent"]), r["seed"], r["precision"]))}  # fmt: skip
-    book["summary"] = summarise(book)
-    write_ledger(ledger, book)
+    header = {"env_id": ENV_ID, "kind": "table1", "budget": a.budget, "budget_text": budget.text, "command": command,
+              "machine": here, "protocol": {"episodes_per_split": episodes, "sha256": protocol_sha,
+                                            "rule": PROTOCOL_RULE, "object_set": object_set},
+              "paper": PAPER}  # fmt: skip
+    with ledger_lock(work):  # another command may have written its rows since this one read the ledger
+        book = merge_into(read_ledger(ledger, ENV_ID), header, rows, refs, protocol, info)
+        write_ledger(ledger, book)
     print(f"wrote {ledger}\n")
     print("\n".join(markdown(book)))
     if any(r.get("eval_success") for r in book["runs"]):

@@ -56,8 +56,10 @@ def evaluate(
     the policy, torch's in a forked state), so that an evaluation is reproducible and leaves the
     training run's generators as they were. Returns {split: {"success":
     [...], "distance": [...] (m), "objects": [...], "seeds": [...], "pokes": [...], "invalid_pokes":
-    [...]}}, one entry per episode (invalid pokes: pokes whose pre-contact pose was in collision or
-    unreachable)."""
+    [...], "physics_error": [...]}}, one entry per episode (invalid pokes: pokes whose pre-contact
+    pose was in collision or unreachable; physics_error: the env's message when the simulation
+    diverged and ended the episode, else "", so that a failure of the physics is never counted as
+    the policy's silently, and its final distance, read from the broken state, can be set aside)."""
     ids = ENV_IDS[args.env_id]
     set_name = args.object_set or ids.get("object_set", "procedural44")
     if episodes is None:
@@ -67,7 +69,7 @@ def evaluate(
         m.eval()
     for split, rows in episodes.items():
         res = results[split] = {
-            key: [] for key in ("success", "distance", "objects", "seeds", "pokes", "invalid_pokes")
+            key: [] for key in ("success", "distance", "objects", "seeds", "pokes", "invalid_pokes", "physics_error")
         }
         for name, seed in rows:
             env = eval_envs.get(split)
@@ -99,6 +101,7 @@ def evaluate(
             res["seeds"].append(seed)
             res["pokes"].append(pokes)
             res["invalid_pokes"].append(invalid)
+            res["physics_error"].append(str(info.get("physics_error") or ""))
     for m in modules:
         m.train()
     return results

@@ -355,3 +355,25 @@ def test_a_stochastic_evaluation_is_reproducible_and_leaves_the_run_as_it_was(na
     assert distances(stochastic) != distances(deterministic)
     again = agent.train(small_args(agent, eval_mode="stochastic", **kw))
     assert distances(again) == distances(stochastic)
+
+
+def test_an_evaluation_records_the_episodes_a_diverged_simulation_ended():
+    """The physics' failures are told apart from the policy's: an episode that a diverged simulation
+    ended carries the env's message in ``physics_error`` (the others ""), so that its final distance,
+    read from the broken state, is never taken for the policy's miss."""
+    from nonprehensile_rl.evaluation import evaluate
+
+    args = small_args(hysac, eval_episodes=2)
+    envs: dict = {}
+    calls = []
+
+    def policy(points, flow, rng):  # corrupts the object's velocity on the first poke of the second episode
+        calls.append(len(calls))
+        if len(calls) == 11:  # the first episode runs its 10 pokes (the cube's goal is far enough)
+            envs["train"].unwrapped.task.physics.data.qvel[6] = np.nan
+        return np.zeros(1, np.int64), np.zeros((1, 3), np.float32)
+
+    result = evaluate(policy, args, "cpu", envs)["train"]
+    assert result["physics_error"][0] == "" and result["pokes"] == [10, 1]
+    assert "non-finite" in result["physics_error"][1] or "BAD" in result["physics_error"][1]
+    assert result["success"][1] == 0.0

@@ -191,6 +191,61 @@ def test_the_summary_pools_seeds_and_splits_face_changes_categories_and_failures
     assert pusher["failures"]["invalid_poke_share"] == round(8 / 45, 4)
 
 
+def test_a_diverged_episode_is_counted_as_such_and_left_out_of_the_distances():
+    book = _book()
+    hacman = book["runs"][0]["splits"]
+    # seed 1's unseen-category failure (0.05 m) becomes a simulation that launched the object 194 m
+    hacman["unseen_category"].update(distance=[0.01, 0.02, 194.0, 0.02],
+                                     physics_error=["", "", "object left the bin (position [0.9, 0.0, 194.4] m)", ""])
+    hacman["train"]["physics_error"] = ["", ""]
+    f = table1.summarise(book)["rows"][0]["failures"]
+    assert f["diverged"] is None  # seed 2 does not record it: not counted as zero
+    for s in book["runs"][1]["splits"].values():
+        s["physics_error"] = [""] * len(s["success"])
+    f = table1.summarise(book)["rows"][0]["failures"]
+    assert (f["n"], f["diverged"], f["near_miss"], f["needs_face_change"]) == (4, 1, 0, 4)
+    assert f["median_cm"] == round(100 * float(np.median([0.3, 0.1, 0.2])), 2)  # not the 194 m
+    report = "\n".join(table1.markdown({**book, "summary": table1.summarise(book)}))
+    assert "| invalid pokes | diverged |" in report and "not recorded | 1 |" in report
+    pusher = next(line for line in report.splitlines() if line.startswith("| scripted planar pusher | 4 |"))
+    assert pusher.endswith("| 0.18 | not recorded |")  # its records lack the field
+
+
+def test_commands_that_write_the_ledger_at_once_keep_each_others_rows(tmp_path):
+    """Two commands (say one per agent) read the ledger when they start and write it when they end:
+    each merges its rows into the ledger as it is then, so the first one's rows survive the second."""
+    book = _book()
+    ledger = tmp_path / "table1_cpu.json"
+    header = {k: book[k] for k in ("env_id", "kind", "budget", "budget_text", "command", "machine", "protocol", "paper")}
+    protocol = {s: [e[:2] for e in rows] for s, rows in book["episodes"].items()}
+    first, second = ({("hacman", r["seed"], "fp32"): r} for r in book["runs"])
+    write = lambda rows: table1.write_ledger(ledger, table1.merge_into(table1.read_ledger(ledger, "PoseAlign6D-v0"),
+                                                                       header, rows, book["references"], protocol, {}))
+    table1.write_ledger(ledger, {**header, "episodes": book["episodes"], "runs": []})
+    write(first)
+    write(second)  # started before the first was written: its own reading of the ledger had neither
+    after = table1.read_ledger(ledger, "PoseAlign6D-v0")
+    assert [r["seed"] for r in after["runs"]] == [1, 2] and after["summary"]["rows"][0]["seeds"] == [1, 2]
+    assert after["episodes"] == book["episodes"]
+    with table1.ledger_lock(tmp_path / "work"):  # the lock is exclusive: a second taker waits
+        code = ("import fcntl, sys; f = open(sys.argv[1], 'w');"
+                "sys.exit(0 if fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB) is None else 1)")
+        taken = subprocess.run([sys.executable, "-c", code, str(tmp_path / "work" / "ledger.lock")])
+        assert taken.returncode != 0
+    assert subprocess.run([sys.executable, "-c", code, str(tmp_path / "work" / "ledger.lock")]).returncode == 0
+
+
+def test_an_evaluation_again_says_which_episodes_differ(capsys):
+    before = table1.split_episodes(_book()["runs"][0]["splits"])
+    assert table1.compare_episodes("hacman seed 1", before, dict(before))
+    assert "the 6 episodes evaluated again repeat the ledger's" in capsys.readouterr().out
+    now = dict(before)
+    key = next(iter(now))
+    now[key] = {"success": 1 - now[key]["success"], "distance": now[key]["distance"]}
+    assert not table1.compare_episodes("hacman seed 1", before, now)
+    assert "1 of 6 episodes evaluated again DIFFER" in capsys.readouterr().out
+
+
 def test_a_row_evaluated_on_another_protocol_is_named_not_pooled():
     book = _book()
     book["runs"][1]["protocol_sha256"] = "older"
