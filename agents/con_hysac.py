@@ -13,8 +13,9 @@ feature f_i on which a consistency model (Karras parameterisation, sigma in [0.0
 conditioned (pre-tanh space); it samples in 1-2 steps, each output wrapped in a Gaussian with a
 LEARNED, state-conditioned std (floored), and the motion is tanh of the last. The critic maps every
 point to Q(s, i, a_i). The optimisation is Diff-HySAC's, unchanged (paper section 2.2): the motion
-entropy is the sampled path's log-likelihood (per-step average, tanh Jacobian included), two
-temperatures auto-tuned to targets on that scale; expectations over points in closed form.
+entropy is estimated by the last sampling step's log-density (tanh Jacobian included; ``--motion-entropy
+path``: the sampled path's log-likelihood, per-step average, as the paper), two temperatures
+auto-tuned to targets on that scale; expectations over points in closed form.
 Evaluation takes the most probable location and the noise-free sampler. Run
 ``python agents/con_hysac.py --help`` for the arguments; ``--preset cpu`` gives the CPU setting.
 

@@ -11,9 +11,11 @@ and a ``motion`` (3,) in [-1, 1]. The actor maps every object point i to a locat
 feature f_i on which a reverse diffusion chain a^K -> ... -> a^0 is conditioned (pre-tanh space);
 each step is a reparameterised Gaussian p_theta(a^(k-1) | a^k, k, f_i) with a LEARNED,
 state-conditioned std, floored, and the motion is tanh(a^0). The critic maps every point to
-Q(s, i, a_i). The objective carries the joint entropy of HySAC with the motion entropy replaced by
-the chain's log-likelihood (paper section 2.1; per-step average, tanh Jacobian included), two
-temperatures auto-tuned to targets on that scale; expectations over points in closed form.
+Q(s, i, a_i). The objective carries the joint entropy of HySAC with the motion entropy estimated
+from the chain: by default the last denoising step's log-density (tanh Jacobian included), which
+bounds the executed motion's entropy; ``--motion-entropy path`` is the paper's path log-likelihood
+(section 2.1, per-step average). Two temperatures auto-tuned to targets on that scale;
+expectations over points in closed form.
 Evaluation takes the most probable location and the noise-free chain. Run
 ``python agents/diff_hysac.py --help`` for the arguments; ``--preset cpu`` gives the CPU setting.
 
@@ -93,8 +95,8 @@ class Args(RunArgs):
     """floor of every std that enters a log-prob (DPPO: 0.1; below 0.089 so that the target -|A| stays reachable: at the floor a step has entropy log(2 pi e)/2 + log(min_std) per dimension)"""
     actor_grad_clip: float = 1.0
     """max gradient norm of the actor (Diffusion-QL): K chained steps amplify gradients (0: no clip)"""
-    motion_entropy: Literal["path", "last_step"] = "path"
-    """the motion entropy estimate: path (the paper's: the chain's log-likelihood / K) or last_step (the last denoising step's Gaussian with the tanh Jacobian: a lower bound on the executed motion's entropy); docs/agents.md"""
+    motion_entropy: Literal["path", "last_step"] = "last_step"
+    """the motion entropy estimate: last_step (the last denoising step's Gaussian with the tanh Jacobian: a lower bound on the executed motion's entropy; the default, as on the cube it keeps alpha_m and the executed motion on target where path lets both collapse, at a success the two seeds cannot tell apart) or path (the paper's: the chain's log-likelihood / K); docs/agents.md"""
 
 
 # ----------------------------------------------------------------------------------- networks
