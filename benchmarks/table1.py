@@ -55,8 +55,8 @@ The protocol, step by step:
    labelled with the paper's budget (200 runs, 200k env steps, PointNet++ on a GPU); success on
    goals that need a face change vs the same face; success per category; the failures (final
    distance of the failed episodes, near misses within twice the success distance, the share of
-   invalid pokes and the episodes a diverged simulation ended, where recorded); and the learning curves (success vs env steps, mean and
-   spread over seeds, ``scripts/plot_curves.py``) to ``--plot``.
+   invalid pokes and the episodes a diverged simulation ended, where recorded); and the learning
+   curves (success vs env steps, mean and spread over seeds, ``scripts/plot_curves.py``) to ``--plot``.
 
 A run or an evaluation that failed (with Ray: after its retries) is left out of the table, named,
 and makes the command exit with status 1 after the ledger of the others is written; running the
@@ -83,7 +83,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import launchers, learning
-from benchmarks.common import AGENT_NAMES, HYBRID_AGENTS, ROOT, read_ledger, write_ledger
+from benchmarks.common import AGENT_NAMES, HYBRID_AGENTS, ROOT, read_ledger, run_key, write_ledger
 
 ENV_ID = "PoseAlign6D-v0"
 """Table 1's task: train on the train split with 6D goals."""
@@ -552,12 +552,9 @@ def ledger_lock(work: Path):
     import fcntl
 
     work.mkdir(parents=True, exist_ok=True)
-    with open(work / "ledger.lock", "w") as f:
+    with open(work / "ledger.lock", "w") as f:  # closing the file releases the lock
         fcntl.flock(f, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
+        yield
 
 
 def merge_into(current: dict, header: dict, rows: dict, refs: dict, protocol: dict, found: dict) -> dict:
@@ -565,7 +562,7 @@ def merge_into(current: dict, header: dict, rows: dict, refs: dict, protocol: di
     now (``current``, read under the lock) with this command's ``rows`` ({(agent, seed, precision):
     record}) in their place, this command's references ``refs``, the protocol's episode table
     (``episode_table`` from the pusher's episodes run now, ``found``, or the ledger's), and the summary."""
-    runs = {(r["agent"], r["seed"], r["precision"]): r for r in current.get("runs", [])}
+    runs = {run_key(r): r for r in current.get("runs", [])}
     runs.update(rows)
     book = {**header, "episodes": episode_table(protocol, found, current.get("episodes", {})), "references": refs,
             "runs": sorted(runs.values(), key=lambda r: (HYBRID_AGENTS.index(r["agent"]), r["seed"], r["precision"]))}  # fmt: skip
@@ -637,16 +634,17 @@ def evaluate_final_models(a, jobs, kept: dict, protocol: dict, protocol_path: Pa
         same = old.get("model_sha256") == record["model_sha256"] and old.get("protocol_sha256") == sha
         rows[key] = record
         for mode, slot in EVAL_MODES.items():  # the deterministic policy and the stochastic one
-            if same and old.get(slot) and not again:
+            recorded = old.get(slot) if same else None  # this model's episodes on this protocol
+            if recorded and not again:
                 print(f"{job.agent} seed {job.seed}: the {mode} evaluation of this model on this protocol is in "
                       "the ledger, reused")  # fmt: skip
-                record[slot] = old[slot]
+                record[slot] = recorded
                 continue
             out = work / f"eval_{job.agent}_{job.seed}_{mode}_{record['model_sha256']}.json"
             log = work / f"eval_{job.agent}_{job.seed}_{mode}.log"
-            evals.append((key, slot, EvalJob(job.agent, job.seed, model, protocol_path, out, log, mode=mode)))
-    status = launchers.launch_from(a, [e for _, _, e in evals], poll_s=1.0) if evals else {}
-    for key, slot, job in evals:
+            evals.append((key, slot, EvalJob(job.agent, job.seed, model, protocol_path, out, log, mode=mode), recorded))
+    status = launchers.launch_from(a, [e for _, _, e, _ in evals], poll_s=1.0) if evals else {}
+    for key, slot, job, recorded in evals:
         if status.get(job.name) != 0 or not job.out.is_file():
             print(f"{job.name}: failed (exit {status.get(job.name)}; log {job.log}): not in the table")
             rows[key]["eval_failed"] = True  # evaluated again by the next run
@@ -656,9 +654,8 @@ def evaluate_final_models(a, jobs, kept: dict, protocol: dict, protocol_path: Pa
             if [list(x) for x in zip(res["objects"], res["seeds"])] != protocol[split]:
                 raise SystemExit(f"{job.out}: its {split} episodes are not the protocol's")
             res["distance"] = [round(d, 5) for d in res["distance"]]
-        old = kept.get(key, {})
-        if old.get(slot) and old.get("model_sha256") == rows[key]["model_sha256"] and old.get("protocol_sha256") == sha:
-            compare_episodes(job.name, split_episodes(old[slot]), split_episodes(results))
+        if recorded:
+            compare_episodes(job.name, split_episodes(recorded), split_episodes(results))
         rows[key][slot] = results
     return rows
 
@@ -838,7 +835,7 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"{protocol_path}: holds other episodes than this protocol's; remove it")
 
     here = learning.machine()
-    kept = {(r["agent"], r["seed"], r["precision"]): r for r in book["runs"]}
+    kept = {run_key(r): r for r in book["runs"]}
     with launchers.session(a):  # one Ray (with --launcher ray) for the training and the evaluations
         # training (finished runs skipped, killed ones resumed)
         trained = {} if a.no_train else launchers.launch_from(a, jobs, poll_s=2.0 if a.budget == "smoke" else 5.0)
