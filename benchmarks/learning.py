@@ -161,6 +161,7 @@ def read_run(run: Path, series_tags: tuple[str, ...] = ()) -> dict:
         ("final_unseen_category_success", "eval/unseen_category_success_rate"),
         ("env_steps_per_s", "charts/SPS"),
         ("updates_per_s", "charts/updates_per_second"),
+        ("training_physics_errors", "charts/physics_errors"),  # None: a run from before the counter
     ):
         record[key] = last[tag][1] if tag in last else None
     record["env_steps"] = last["eval/train_success_rate"][0] if "eval/train_success_rate" in last else None

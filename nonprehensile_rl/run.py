@@ -222,6 +222,7 @@ class Run:
         self.probe_s = self._probe_update() if self.paper_on_cpu else None
 
         self.global_step, self.num_updates, self.update_credit = 0, 0, 0.0
+        self.physics_errors = 0  # training episodes a diverged simulation ended (their last transition dropped)
         resume = self.resume
         if resume is not None:
             for name, obj in self.state.items():
@@ -233,6 +234,7 @@ class Run:
                 resume["num_updates"],
                 resume["update_credit"],
             )
+            self.physics_errors = resume.get("physics_errors", 0)  # checkpoints before the counter: 0
             self.rng.bit_generator.state = resume["numpy_rng"]
             torch.set_rng_state(resume["torch_rng"])
             if resume.get("cuda_rng") is not None and self.device.type == "cuda":
@@ -275,6 +277,13 @@ class Run:
             self.rb, self.obs_ids, self.prev_done, next_obs, location, motion, rewards, terminations, infos
         )
         done = (terminations | truncations) & ~self.prev_done
+        diverged = infos.get("_physics_error", np.zeros(self.args.num_envs, bool)) & ~self.prev_done
+        for i in np.flatnonzero(diverged):  # the physics' failure, not the policy's: said, counted, charted
+            self.physics_errors += 1
+            self.progress.write(
+                f"env {i} at env step {self.global_step}: the simulation diverged ({infos['physics_error'][i]}); "
+                f"the episode ends and its last transition is not stored ({self.physics_errors} so far)"
+            )
         for i in np.flatnonzero(done):
             self.episode_stats["success"].append(float(infos["is_success"][i]))
             self.episode_stats["distance"].append(float(infos["distance"][i]))
@@ -331,6 +340,7 @@ class Run:
             ups = self.updates_timed / self.update_time if self.update_time else 0.0
             self.writer.add_scalar("charts/SPS", sps, global_step)
             self.writer.add_scalar("charts/updates_per_second", ups, global_step)
+            self.writer.add_scalar("charts/physics_errors", self.physics_errors, global_step)
             postfix = {"sps": f"{sps:.1f}", "ups": f"{ups:.1f}", "buffer": len(self.rb)}
             if self.episode_stats["success"]:
                 self.writer.add_scalar("charts/success_rate", np.mean(self.episode_stats["success"]), global_step)
@@ -378,6 +388,7 @@ class Run:
                 "global_step": self.global_step,
                 "num_updates": self.num_updates,
                 "update_credit": self.update_credit,
+                "physics_errors": self.physics_errors,
                 "numpy_rng": self.rng.bit_generator.state,
                 "torch_rng": torch.get_rng_state(),
                 "cuda_rng": torch.cuda.get_rng_state(self.device) if self.device.type == "cuda" else None,
@@ -392,7 +403,7 @@ class Run:
     def finish(self) -> dict:
         """The final evaluation, the model file (--save-model), and the run's figures:
         {"losses": [record per update], "eval": [(step, results)], "run_dir", "updates_per_second",
-        "env_steps_per_second"}."""
+        "env_steps_per_second", "physics_errors" (training episodes a diverged simulation ended)}."""
         args = self.args
         self.progress.close()
         self.eval_history.append((self.global_step, log_eval(self.evaluate(), self.writer, self.global_step)))
@@ -410,6 +421,7 @@ class Run:
             "run_dir": self.run_dir,
             "updates_per_second": self.updates_timed / self.update_time if self.update_time else 0.0,
             "env_steps_per_second": (self.global_step - self.start_step) / (time.time() - self.start_time),
+            "physics_errors": self.physics_errors,
         }
 
     # ------------------------------------------------------------------------------- the paper setting on a CPU

@@ -377,3 +377,41 @@ def test_an_evaluation_records_the_episodes_a_diverged_simulation_ended():
     assert result["physics_error"][0] == "" and result["pokes"] == [10, 1]
     assert "non-finite" in result["physics_error"][1] or "BAD" in result["physics_error"][1]
     assert result["success"][1] == 0.0
+
+
+def test_a_training_run_counts_the_episodes_a_diverged_simulation_ended(tmp_path, monkeypatch):
+    """Training says when the physics fails: an episode whose simulation diverged (the object's
+    velocity made non-finite before one poke) is counted in the run's ``physics_errors``, charted, and
+    its transition is not stored; the buffer holds every other transition."""
+    import nonprehensile_rl.run as run_module
+
+    made = {}
+
+    def make_and_corrupt(args, run_name):
+        envs = make_vector_env(args, run_name)
+        step, calls = envs.step, []
+
+        def corrupting_step(actions):
+            calls.append(None)
+            if len(calls) == 5:  # within the first episode (10 pokes), before learning starts
+                envs.envs[0].unwrapped.task.physics.data.qvel[6] = np.nan
+            result = step(actions)
+            _, _, terminated, truncated, infos = result
+            # a transition is due unless this step only reset the env or its simulation diverged
+            made["due"] = made.get("due", 0) + int(not made.get("done", False) and "physics_error" not in infos)
+            made["done"] = bool(terminated[0] or truncated[0])
+            return result
+
+        envs.step = corrupting_step
+        made["envs"] = envs
+        return envs
+
+    monkeypatch.setattr(run_module, "make_vector_env", make_and_corrupt)
+    monkeypatch.chdir(tmp_path)
+    args = small_args(hysac, total_timesteps=30, learning_starts=30, eval_episodes=1, checkpoint_every=30)
+    out = hysac.train(args)
+    assert out["physics_errors"] == 1
+    saved = torch.load(Path(out["run_dir"]) / "checkpoint.pt", weights_only=False)
+    assert saved["physics_errors"] == 1
+    # 30 steps: 1 diverged (step 5) and 3 that only reset the env (6, 17, 28: after 5 and two 10-poke episodes)
+    assert len(saved["buffer"]["location"]) == made["due"] == 30 - 1 - 3
