@@ -33,14 +33,17 @@ def read_protocol(path: str | Path) -> dict[str, list[tuple[str, int]]]:
     return {split: [(str(name), int(seed)) for name, seed in rows] for split, rows in episodes.items()}
 
 
+EVAL_SEED_BASE = 100_000  # evaluation episode ep resets with EVAL_SEED_BASE + ep: apart from training's seeds
+
+
 def block_episodes(objects, episodes: int) -> dict[str, list[tuple[str, int]]]:
     """The agents' periodic evaluation: ``episodes`` per split spread evenly over its objects, in
-    blocks, episode ``ep`` reset with seed 100_000 + ep; splits without objects are left out."""
+    blocks, episode ``ep`` reset with seed EVAL_SEED_BASE + ep; splits without objects are left out."""
     out = {}
     for split in SPLITS:
         names = objects.names(split)
         if names:
-            out[split] = [(names[ep * len(names) // episodes], 100_000 + ep) for ep in range(episodes)]
+            out[split] = [(names[ep * len(names) // episodes], EVAL_SEED_BASE + ep) for ep in range(episodes)]
     return out
 
 
