@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import importlib
 import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator, Sequence
@@ -145,3 +146,16 @@ def write_ledger(path: Path, book: dict) -> None:
     runs = ",\n".join(json.dumps(r) for r in book["runs"])
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(f'{{{fields}"runs": [\n{runs}\n]}}\n')
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion (95 % for the default z): unlike the
+    normal approximation it stays inside [0, 1] and is not empty at 0 or n successes."""
+    if n <= 0:
+        raise ValueError(f"n: need at least one episode, got {n}")
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes: must be in [0, n={n}], got {successes}")
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)

@@ -29,7 +29,6 @@ import argparse
 import contextlib
 import io
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -43,23 +42,11 @@ from benchmarks.common import (
     read_ledger,
     run_key,
     saved_args,
+    wilson_interval,  # here too: table1.py and the tests take it from this module
     write_ledger,
 )
 from nonprehensile_rl.cli import parse_args
 from nonprehensile_rl.evaluation import SPLITS
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """The Wilson score interval of a binomial proportion (95 % for the default z): unlike the
-    normal approximation it stays inside [0, 1] and is not empty at 0 or n successes."""
-    if n <= 0:
-        raise ValueError(f"n: need at least one episode, got {n}")
-    if not 0 <= successes <= n:
-        raise ValueError(f"successes: must be in [0, n={n}], got {successes}")
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def evaluate_model(agent_name: str, model: Path, episodes: int, threads: int, mode: str = "deterministic") -> dict:

@@ -26,11 +26,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from collections import defaultdict
 from pathlib import Path
 
-from benchmarks.common import AGENT_NAMES
+from benchmarks.common import AGENT_NAMES, wilson_interval
 from benchmarks.common import HYBRID_AGENTS as AGENTS  # the order the tables list the agents in
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,15 +72,6 @@ def read_ledgers(folder: Path = LEDGERS) -> dict[str, dict]:
             raise ValueError(f"{path}: a ledger needs 'env_id' and a list 'runs'")
         books[path.stem] = book
     return books
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """The Wilson score interval of a binomial proportion (95 % for the default z), as
-    ``benchmarks/final_eval.py`` computes it."""
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def rate(successes: int, n: int) -> str:
