@@ -105,7 +105,7 @@ def read_run(run: Path, series_tags: tuple[str, ...] = ()) -> dict:
     ``final_eval.py`` reads it), should a resume have switched it. ``torch_threads`` comes from the
     same table (0: torch's default; None: a table without the row): the thread count splits
     torch's reductions differently, so the same seed at another count is another run, equal in
-    distribution, not bit for bit (README, the agents' "Reproducibility").
+    distribution, not bit for bit (the README's "Reproducibility" paragraph).
     """
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -183,7 +183,7 @@ def hyperparameter_rows(hyperparameters: str) -> dict[str, str]:
 def precision_of(hyperparameters: str) -> str:
     """'bf16' or 'fp32': the learner's precision, from the ``|param|value|`` table that an agent
     writes to TensorBoard at the start (and at every resume). A run's numerics depend on it: the
-    same seed in the other precision is another run (README, "bf16 only where the CPU has it").
+    same seed in the other precision is another run (docs/design.md, "bf16 only where the CPU has it").
     A table without a bf16 row is an agent without the option (``agents/diffsac.py``): float32."""
     rows = hyperparameter_rows(hyperparameters)
     if rows.get("bf16", "False") not in ("True", "False"):

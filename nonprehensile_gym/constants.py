@@ -1,6 +1,6 @@
 """Physical constants of the benchmark, shared by the object library and the scene.
 
-Values follow the HACMan task (see the README's "Benchmark facts"): they are part of the
+Values follow the HACMan task (docs/reference.md, with their sources): they are part of the
 benchmark's definition, so every module reads them from here instead of repeating them.
 """
 

@@ -44,7 +44,7 @@ invalid rather than a NaN teleport."""
 MAX_LEAD = MAX_FORCE / POSITION_GAIN
 """How far (m) the setpoint may run ahead of the fingertip: 1 cm, where the actuator
 reaches its 20 N bound, so a blocked finger presses with the full force but cannot lunge
-when the object gives way (uncapped, it shot up to 9 cm). Measured (README, "Decisions"):
+when the object gives way (uncapped, it shot up to 9 cm). Measured (docs/design.md, "No lunge"):
 a 3 cm cap lets the planner flip the cube more often (cube 6D 0.75 against 0.50,
 procedural44 6D 0.89 against 0.84) but brings back carry in the retreat (2 of 2,112
 random pokes against 0) and faster impacts; carrying is a correctness bug, so 1 cm."""
