@@ -35,6 +35,11 @@ REPO = Path(__file__).resolve().parents[1]
             ["--nets", "small", "--points", "64", "--batch-size", "4", "--updates", "1", "--repeats", "1"],
             ["| small | 64 + 64 |"],
         ),
+        (
+            "experiments/pool_speed.py",
+            ["--shape", "4", "50", "8", "--repeats", "1", "--updates", "0"],
+            ["MaxPool forward + backward: sign(x - max) + 1"],
+        ),
     ],
     ids=lambda v: v if isinstance(v, str) else None,
 )
