@@ -87,9 +87,9 @@ class Args(RunArgs):
     alpha_lr: float = 1e-3
     """the learning rate of the temperatures (log alpha moves ~alpha_lr per update)"""
     target_entropy_loc_scale: float = 0.4
-    """target location entropy = scale * log N (0.89 keeps the location nearly uniform for N = 400)"""
+    """target location entropy = scale * log N (a scale of 0.89 would keep the location nearly uniform for N = 400)"""
     target_entropy_m: float = -3.0
-    """target entropy of the motion policy at a point, -|A|, on the per-step scale of the path log-likelihood"""
+    """target entropy of the motion policy at a point, -|A|, on the scale of the estimate (last_step: the last step's log-density; path: the path log-likelihood / n)"""
     consistency_steps: int = 2
     """n, the number of consistency sampling steps (1 or 2; noise levels from Karras' rho = 7 schedule)"""
     min_std: float = 0.05
@@ -285,7 +285,8 @@ def soft_target(
 ) -> torch.Tensor:
     """Con-HySAC's critic target (paper section 2.2, y_t with the sampler's entropy term), (B,): reward,
     terminated (B,); at s', next_logits (B, N) of pi_loc, min_qf_next (B, N) = min(Q1', Q2')(s', i, a'_i)
-    and next_motion_log_prob (B, N) = the path log-likelihood / n of a'_i ~ pi_m(. | s', i), sampled
+    and next_motion_log_prob (B, N) = the motion's log-density estimate (``sample_motion``: the last
+    step's, or with --motion-entropy path the path log-likelihood / n) of a'_i ~ pi_m(. | s', i), sampled
     by the consistency sampler at EVERY point. The soft value, in closed form over the locations:
     V(s') = sum_i pi_loc(i|s') [Q'_i - alpha_loc log pi_loc(i|s') - alpha_m log pi_m(a'_i|s', i)];
     y = r + gamma (1 - terminated) V(s'). Not clamped (unlike HACMan): the entropy bonus can make
@@ -297,9 +298,11 @@ def soft_target(
 
 def hysac_actor_loss(logits, min_qf_pi, motion_log_prob, alpha_loc, alpha_m):
     """Con-HySAC's actor loss (the paper's section 2.2 Diff-HySAC J_i with the consistency model, summed
-    over the points with the location probabilities; alpha_1 = alpha_loc, alpha_2 = alpha_m / n):
-    J = mean_batch sum_i pi_loc(i|s) [alpha_loc log pi_loc(i|s)
-                                      + alpha_m (1/n) sum_j log p_theta(a_i,j | x_i,j, tau_j, s) - Q(s, i, a_i,n)],
+    over the points with the location probabilities; alpha_1 = alpha_loc, alpha_2 = alpha_m):
+    J = mean_batch sum_i pi_loc(i|s) [alpha_loc log pi_loc(i|s) + alpha_m log pi_m(a_i,n|s, i) - Q(s, i, a_i,n)],
+    log pi_m the estimate of ``sample_motion``: the last step's log p_theta(a_i,n | x_i,n, tau_n, s) with
+    the tanh Jacobian (the default), or with --motion-entropy path the paper's per-step average
+    (1/n) sum_j log p_theta(a_i,j | x_i,j, tau_j, s) (alpha_2 = alpha_m / n),
     logits, min_qf_pi, motion_log_prob (B, N) with a_i reparameterised through every sampling step. The
     location probabilities and the motions both receive gradients. Returns loss, log pi_loc (B, N)."""
     log_pi = F.log_softmax(logits, -1)
@@ -314,7 +317,7 @@ def temperature_losses(
     """The two temperature losses (CleanRL's, on alpha itself), log_pi and motion_log_prob (B, N):
     loss_loc = mean_b -alpha_loc (sum_i pi_i log pi_i + target_loc)         (location entropy vs its target)
     loss_m   = mean_b -alpha_m (sum_i pi_i log pi_m(a_i|s, i) + target_m)   (expected motion entropy vs -|A|;
-               log pi_m the path log-likelihood / n: the target is on the per-step scale)
+               log pi_m the estimate of ``sample_motion``, on whose scale the target is)
     Each temperature rises while its entropy is below target and falls while above."""
     pi = log_pi.exp().detach()
     loc_log_prob = (pi * log_pi.detach()).sum(-1)  # -H(pi_loc), (B,)

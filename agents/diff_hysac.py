@@ -86,9 +86,9 @@ class Args(RunArgs):
     alpha_lr: float = 1e-3
     """the learning rate of the temperatures (log alpha moves ~alpha_lr per update)"""
     target_entropy_loc_scale: float = 0.4
-    """target location entropy = scale * log N (0.89 keeps the location nearly uniform for N = 400)"""
+    """target location entropy = scale * log N (a scale of 0.89 would keep the location nearly uniform for N = 400)"""
     target_entropy_m: float = -3.0
-    """target entropy of the motion policy at a point, -|A|, on the per-step scale of the chain log-likelihood"""
+    """target entropy of the motion policy at a point, -|A|, on the scale of the estimate (last_step: the last step's log-density; path: the chain log-likelihood / K)"""
     diffusion_steps: int = 5
     """K, the number of denoising steps of the motion chain (Diffusion-QL and QSM use 5 with the VP schedule)"""
     min_std: float = 0.05
@@ -161,7 +161,8 @@ class DiffusionMotion(nn.Module):
     the step; the first layer is split by input (its f part is computed once per chain, not K times:
     the same function as one Linear on the concatenation). Each step k = K..1 (paper section 2.1: the
     reparameterisation a^(k-1) = f_theta(eps; a^k, k, s)):
-      a0_hat  = clip((a^k - sqrt(1 - alpha_bar_k) eps_theta) / sqrt(alpha_bar_k), +-X0_CLIP)   (DDPM Eq. 15)
+      a0_hat  = clip((a^k - sqrt(1 - alpha_bar_k) eps_theta) / sqrt(alpha_bar_k), +-X0_CLIP)   (DDPM Eq. 15;
+                unclipped at k = 1, whose mean is the motion's: tanh bounds it, a clip would leave a dead zone)
       mu      = coef_x0_k a0_hat + coef_xk_k a^k                                              (DDPM Eq. 7)
       sigma   = exp(log min_std + (DIFF_LOG_STD_MAX - log min_std) sigmoid(raw))  in [min_std, 1]
       a^(k-1) = mu + sigma z,  z ~ N(0, I)
@@ -307,7 +308,8 @@ def soft_target(
 ) -> torch.Tensor:
     """Diff-HySAC's critic target (paper section 2.2, y_t with the chain's entropy term), (B,): reward,
     terminated (B,); at s', next_logits (B, N) of pi_loc, min_qf_next (B, N) = min(Q1', Q2')(s', i, a'_i)
-    and next_motion_log_prob (B, N) = the chain log-likelihood / K of a'_i ~ pi_m(. | s', i), sampled
+    and next_motion_log_prob (B, N) = the motion's log-density estimate (``sample_motion``: the last
+    step's, or with --motion-entropy path the chain log-likelihood / K) of a'_i ~ pi_m(. | s', i), sampled
     by the chain at EVERY point. The soft value, in closed form over the locations:
     V(s') = sum_i pi_loc(i|s') [Q'_i - alpha_loc log pi_loc(i|s') - alpha_m log pi_m(a'_i|s', i)];
     y = r + gamma (1 - terminated) V(s'). Not clamped (unlike HACMan): the entropy bonus can make
@@ -319,9 +321,11 @@ def soft_target(
 
 def hysac_actor_loss(logits, min_qf_pi, motion_log_prob, alpha_loc, alpha_m):
     """Diff-HySAC's actor loss (the paper's section 2.2 J_i, summed over the points with the location
-    probabilities; alpha_1 = alpha_loc, alpha_2 = alpha_m / K with motion_log_prob the per-step average):
-    J = mean_batch sum_i pi_loc(i|s) [alpha_loc log pi_loc(i|s)
-                                      + alpha_m (1/K) sum_k log p_theta(a_i^(k-1)|a_i^k, k, s) - Q(s, i, a_i^0)],
+    probabilities; alpha_1 = alpha_loc, alpha_2 = alpha_m):
+    J = mean_batch sum_i pi_loc(i|s) [alpha_loc log pi_loc(i|s) + alpha_m log pi_m(a_i^0|s, i) - Q(s, i, a_i^0)],
+    log pi_m the estimate of ``sample_motion``: the last step's log p_theta(a_i^0|a_i^1, 1, s) with the
+    tanh Jacobian (the default), or with --motion-entropy path the paper's per-step average
+    (1/K) sum_k log p_theta(a_i^(k-1)|a_i^k, k, s) (alpha_2 = alpha_m / K),
     logits, min_qf_pi, motion_log_prob (B, N) with a_i reparameterised through the whole chain. The
     location probabilities and the motions both receive gradients. Returns loss, log pi_loc (B, N)."""
     log_pi = F.log_softmax(logits, -1)
@@ -336,7 +340,7 @@ def temperature_losses(
     """The two temperature losses (CleanRL's, on alpha itself), log_pi and motion_log_prob (B, N):
     loss_loc = mean_b -alpha_loc (sum_i pi_i log pi_i + target_loc)         (location entropy vs its target)
     loss_m   = mean_b -alpha_m (sum_i pi_i log pi_m(a_i|s, i) + target_m)   (expected motion entropy vs -|A|;
-               log pi_m the chain log-likelihood / K: the target is on the per-step scale)
+               log pi_m the estimate of ``sample_motion``, on whose scale the target is)
     Each temperature rises while its entropy is below target and falls while above."""
     pi = log_pi.exp().detach()
     loc_log_prob = (pi * log_pi.detach()).sum(-1)  # -H(pi_loc), (B,)
@@ -402,7 +406,7 @@ def train(args: Args) -> dict:
             alpha_loc, alpha_m = log_alpha_loc.exp().item(), log_alpha_m.exp().item()
             with torch.no_grad(), amp():
                 next_logits, next_feature = actor(next_points, next_flow, next_geo)
-                # a'_i ~ pi_m(. | s', i) by the K-step chain at every point: (B, N, 3), log-probs / K (B, N)
+                # a'_i ~ pi_m(. | s', i) by the K-step chain at every point: (B, N, 3), log-prob estimates (B, N)
                 next_motion, next_motion_log_prob = sample_motion(actor.motion, next_feature, args.motion_entropy)
                 # Q'_i = min(Q1', Q2')(s', i, a'_i) on the target critic maps, (B, N)
                 qf1_next, qf2_next = qf_target.heads(

@@ -9,8 +9,9 @@
 
 The action is hybrid: a contact ``location`` (the index of one of the N observed object points)
 and a ``motion`` (3,) in [-1, 1]. The actor maps every object point i to a motion a_i by a K-step
-denoising chain conditioned on the point's feature (VP schedule, deterministic steps, started from
-a^K ~ N(0, I) in training and a^K = 0 in evaluation); the critic maps every point to Q(s, i, a_i).
+denoising chain conditioned on the point's feature (VP schedule; by default each step but the last
+adds the posterior's fixed std, --no-chain-noise: deterministic steps; started from a^K ~ N(0, I) in
+training and a^K = 0 in evaluation); the critic maps every point to Q(s, i, a_i).
 The location is chosen from the critic map: softmax(Q1 / T) (T = 0.1) with epsilon-uniform
 exploration while training, argmax in evaluation. No entropy terms: the actor loss is HACMan's,
 differentiated through the whole chain; the target keeps TD3's smoothing noise. Run

@@ -77,7 +77,7 @@ class Args(RunArgs):
     alpha_lr: float = 1e-3
     """the learning rate of the temperatures (log alpha moves ~alpha_lr per update)"""
     target_entropy_loc_scale: float = 0.4
-    """target location entropy = scale * log N (0.89 keeps the location nearly uniform for N = 400)"""
+    """target location entropy = scale * log N (a scale of 0.89 would keep the location nearly uniform for N = 400)"""
     target_entropy_m: float = -3.0
     """target entropy of the motion policy at a point, -|A|"""
 

@@ -45,7 +45,7 @@ class RunArgs:
     camera_resolution: int = 128
     """pixels per side of each depth camera"""
     eval_every: int = 10_000
-    """evaluate the deterministic policy every this many env steps (0: only at the end)"""
+    """evaluate the policy (--eval-mode: deterministic by default) every this many env steps (0: only at the end)"""
     eval_episodes: int = 20
     """evaluation episodes per split, spread over its objects one by one"""
     save_model: bool = False
