@@ -16,7 +16,7 @@ CONDIM = 4
 """Contact dimensionality: normal, 2 tangential and torsional friction."""
 
 OBJECT_DENSITY = 50.0
-"""Object density, kg/m^3 (the objects weigh about 0.4-80 g)."""
+"""Object density, kg/m^3 (the objects weigh about 0.4-86 g: the cube at scale 1.2 the heaviest)."""
 
 OBJECT_SIZE = 0.1
 """Longest side of an object's axis-aligned bounding box at scale 1.0, m."""

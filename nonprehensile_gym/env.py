@@ -87,7 +87,8 @@ class PoseAlign6DEnv(gym.Env):
     ``reset(seed=..., options=...)`` takes any subset of these options, so that an
     evaluation can go object by object and a test can set up an exact scene (each replaces
     one random draw; the draws are still made, so the rest of the episode is the one the
-    seed gives without the option). Unknown keys and bad values raise ``ValueError``.
+    seed gives without the option; except an explicit goal pose, which skips the goal's draws,
+    so the later ones differ). Unknown keys and bad values raise ``ValueError``.
 
     | option       | value | effect |
     |--------------|-------|--------|

@@ -184,7 +184,8 @@ class PoseAlignTask:
                 "planar" or a (7,) pose: position m, quaternion w x y z, used exactly as
                 given), ``initial_pose`` ((7,) pose, placed and settled like a drop).
                 The random draws they replace are still made, so the rest of the episode
-                is the one the same seed gives without the option.
+                is the one the same seed gives without the option; an explicit goal pose
+                skips the goal's draws instead, so the draws after it differ.
         Returns:
             (observation, info).
         Raises:
