@@ -121,22 +121,26 @@ class ReplayBuffer:
 
 def store_transitions(
     rb: ReplayBuffer, obs_ids, prev_done, next_obs, location, motion, rewards, terminations, infos
-):
+) -> list[int]:
     """The boundary rule of the environment's contract, for one vector step (updates obs_ids in place):
     no transition across an episode boundary (NEXT_STEP autoreset: after a done, the next step only
     returns the new episode's first observation, with reward 0) and none with a diverged simulation
     (its observation is a placeholder); termination (success) is stored so that it stops
-    bootstrapping, truncation (10 steps) is not: it bootstraps. Every stored observation once."""
+    bootstrapping, truncation (10 steps) is not: it bootstraps. Every stored observation once.
+    Returns the envs whose transition was dropped because their simulation diverged."""
     physics_error = infos.get("_physics_error", np.zeros(len(obs_ids), bool))
+    diverged = []
     for i in range(len(obs_ids)):
         if prev_done[i]:  # next_obs[i] is the new episode's first observation: nothing to learn from
             obs_ids[i] = rb.add_obs(next_obs["points"][i], next_obs["goal_flow"][i])
             continue
         if physics_error[i]:  # the env resets on the next step
+            diverged.append(i)
             continue
         next_id = rb.add_obs(next_obs["points"][i], next_obs["goal_flow"][i])
         rb.add(obs_ids[i], next_id, location[i], motion[i], rewards[i], terminations[i])
         obs_ids[i] = next_id
+    return diverged
 
 
 def fit_buffer_size(args) -> int:

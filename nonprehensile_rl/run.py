@@ -273,12 +273,11 @@ class Run:
         next_obs, rewards, terminations, truncations, infos = self.envs.step({"location": location, "motion": motion})
         self.global_step += self.args.num_envs
         self.progress.update(self.args.num_envs)
-        store_transitions(
+        diverged = store_transitions(
             self.rb, self.obs_ids, self.prev_done, next_obs, location, motion, rewards, terminations, infos
         )
         done = (terminations | truncations) & ~self.prev_done
-        diverged = infos.get("_physics_error", np.zeros(self.args.num_envs, bool)) & ~self.prev_done
-        for i in np.flatnonzero(diverged):  # the physics' failure, not the policy's: said, counted, charted
+        for i in diverged:  # the physics' failure, not the policy's: said, counted, charted
             self.physics_errors += 1
             self.progress.write(
                 f"env {i} at env step {self.global_step}: the simulation diverged ({infos['physics_error'][i]}); "

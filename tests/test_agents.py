@@ -403,7 +403,6 @@ def test_a_training_run_counts_the_episodes_a_diverged_simulation_ended(tmp_path
             return result
 
         envs.step = corrupting_step
-        made["envs"] = envs
         return envs
 
     monkeypatch.setattr(run_module, "make_vector_env", make_and_corrupt)
