@@ -24,12 +24,11 @@ import dataclasses
 import inspect
 import os
 import tempfile
-import time
 
 import numpy as np
 import torch
 
-from benchmarks.common import cpu_name, load_agent
+from benchmarks.common import best_ms, cpu_name, load_agent
 from nonprehensile_rl.cli import native_bf16
 from nonprehensile_rl.envs import to_tensor
 
@@ -60,14 +59,7 @@ def act_ms(agent, args, obs, repeats: int) -> float:
         call = lambda: agent.act(actor, critic, points, flow, args, rng)
     else:
         call = lambda: agent.act(actor, points, flow, args, deterministic=False)
-    for _ in range(3):
-        call()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.min(times))
+    return best_ms(call, repeats, warmup=3)
 
 
 def policy_kwargs(agent, args) -> dict:

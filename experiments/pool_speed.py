@@ -18,12 +18,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
-import time
 
 import numpy as np
 import torch
 
-from benchmarks.common import in_scratch_folder, load_agent
+from benchmarks.common import best_ms, in_scratch_folder, load_agent
 from benchmarks.policy_speed import update_ms
 from nonprehensile_rl import pointnet
 from nonprehensile_rl.cli import parse_args
@@ -35,17 +34,6 @@ def sign_mask(x: torch.Tensor, maximum: torch.Tensor) -> torch.Tensor:
 
 
 MASKS = {"sign(x - max) + 1": sign_mask, "is_maximum": pointnet.is_maximum}
-
-
-def best_ms(fn, repeats: int) -> float:
-    """Best-of-``repeats`` ms of fn() (one untimed call first)."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return 1e3 * min(times)
 
 
 @contextlib.contextmanager
