@@ -20,16 +20,18 @@ Prints a markdown table (and the machine). Runs write TensorBoard files to a tem
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import inspect
+import io
 import os
 import tempfile
 
 import numpy as np
 import torch
 
-from benchmarks.common import best_ms, cpu_name, load_agent
-from nonprehensile_rl.cli import native_bf16
+from benchmarks.common import best_ms, cpu_name, in_scratch_folder, load_agent
+from nonprehensile_rl.cli import native_bf16, parse_args
 from nonprehensile_rl.envs import to_tensor
 
 # (label, agent file, policy, overrides)
@@ -85,6 +87,22 @@ def update_ms(agent, args, updates: int) -> tuple[float, int]:
     )
     out = agent.train(run)
     return 1e3 / out["updates_per_second"], len(out["losses"])
+
+
+def alternate_update_ms(agent_name: str, variants: dict, updates: int, rounds: int, threads: int = 1) -> dict[str, float]:
+    """{label: ms per update} of one agent's own training loop (``--preset cpu`` in float32,
+    ``updates`` updates a run) under each of ``variants`` ({label: fn(agent module) -> context
+    manager that puts the variant in place and takes it out}), timed alternately for ``rounds``
+    rounds and the fastest run kept, so that the variants' ratio is read on one machine state. The
+    runs write to a scratch folder and print nothing."""
+    agent = load_agent(agent_name)
+    args = parse_args(agent.Args, ["--preset", "cpu", "--no-bf16", "--torch-threads", str(threads)])
+    times: dict[str, list[float]] = {label: [] for label in variants}
+    for _ in range(rounds):
+        for label, variant in variants.items():
+            with variant(agent), in_scratch_folder(), contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+                times[label].append(update_ms(agent, args, updates)[0])
+    return {label: float(np.min(t)) for label, t in times.items()}
 
 
 def main():

@@ -14,16 +14,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import io
 import time
 
-import numpy as np
 import torch
 
-from benchmarks.common import in_scratch_folder, load_agent
-from benchmarks.policy_speed import update_ms
+from benchmarks.policy_speed import alternate_update_ms
 from nonprehensile_rl.blocks import Mish
-from nonprehensile_rl.cli import parse_args
 
 
 def activation_ms(fn, x: torch.Tensor, backward: bool, repeats: int) -> float:
@@ -38,6 +34,18 @@ def activation_ms(fn, x: torch.Tensor, backward: bool, repeats: int) -> float:
             y.backward(g)
         times.append(time.perf_counter() - t)
     return 1e3 * min(times[1:])
+
+
+@contextlib.contextmanager
+def mish(agent, cls):
+    """The agent module's own name ``Mish``, the one its DiffusionMotion / ConsistencyMotion build
+    their layers from (imported from nonprehensile_rl.blocks), bound to ``cls``; restored afterwards."""
+    own = agent.Mish
+    agent.Mish = cls
+    try:
+        yield
+    finally:
+        agent.Mish = own
 
 
 def main():
@@ -62,21 +70,9 @@ def main():
     if a.updates <= 0:
         return
     print(f"\nms per update, --preset cpu in float32, {a.updates} updates a run, best of {a.rounds} alternating runs:")
+    variants = {"nn.Mish": lambda agent: mish(agent, torch.nn.Mish), "MishFunction": lambda agent: mish(agent, Mish)}
     for name in a.agents:
-        agent = load_agent(name)
-        args = parse_args(agent.Args, ["--preset", "cpu", "--no-bf16", "--torch-threads", str(a.threads)])
-        own, times = agent.Mish, {"nn.Mish": [], "MishFunction": []}
-        try:
-            for _ in range(a.rounds):
-                for label, cls in (("nn.Mish", torch.nn.Mish), ("MishFunction", Mish)):
-                    # the agent module's own name, the one its DiffusionMotion / ConsistencyMotion build
-                    # their layers from (imported from nonprehensile_rl.blocks); restored below
-                    agent.Mish = cls
-                    with in_scratch_folder(), contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-                        times[label].append(update_ms(agent, args, a.updates)[0])
-        finally:
-            agent.Mish = own
-        ref, mine = np.min(times["nn.Mish"]), np.min(times["MishFunction"])
+        ref, mine = alternate_update_ms(name, variants, a.updates, a.rounds, a.threads).values()
         print(f"  {name}: nn.Mish {ref:.0f}, MishFunction {mine:.0f} ({ref / mine:.2f}x)", flush=True)
 
 

@@ -17,15 +17,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import io
 
-import numpy as np
 import torch
 
-from benchmarks.common import best_ms, in_scratch_folder, load_agent
-from benchmarks.policy_speed import update_ms
+from benchmarks.common import best_ms
+from benchmarks.policy_speed import alternate_update_ms
 from nonprehensile_rl import pointnet
-from nonprehensile_rl.cli import parse_args
 
 
 def sign_mask(x: torch.Tensor, maximum: torch.Tensor) -> torch.Tensor:
@@ -87,15 +84,9 @@ def main():
     if a.updates <= 0:
         return
     print(f"\nms per update, --preset cpu in float32, {a.updates} updates a run, best of {a.rounds} alternating runs:")
+    variants = {name: lambda _agent, fn=fn: mask(fn) for name, fn in MASKS.items()}
     for agent_name in a.agents:
-        agent = load_agent(agent_name)
-        args = parse_args(agent.Args, ["--preset", "cpu", "--no-bf16", "--torch-threads", str(a.threads)])
-        times: dict[str, list[float]] = {name: [] for name in MASKS}
-        for _ in range(a.rounds):
-            for name, fn in MASKS.items():
-                with mask(fn), in_scratch_folder(), contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-                    times[name].append(update_ms(agent, args, a.updates)[0])
-        old, new = (np.min(times[name]) for name in MASKS)
+        old, new = alternate_update_ms(agent_name, variants, a.updates, a.rounds, a.threads).values()
         print(f"  {agent_name}: sign(x - max) + 1 {old:.0f}, is_maximum {new:.0f} ({old / new:.2f}x)", flush=True)
 
 

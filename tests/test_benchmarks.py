@@ -40,6 +40,11 @@ REPO = Path(__file__).resolve().parents[1]
             ["--shape", "4", "50", "8", "--repeats", "1", "--updates", "0"],
             ["MaxPool forward + backward: sign(x - max) + 1"],
         ),
+        (
+            "experiments/mish_speed.py",
+            ["--rows", "64", "--width", "8", "--updates", "0"],
+            ["forward + backward: nn.Mish"],
+        ),
     ],
     ids=lambda v: v if isinstance(v, str) else None,
 )
