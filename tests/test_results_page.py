@@ -74,3 +74,20 @@ def test_a_readme_without_the_generated_blocks_is_refused():
     page = _load_page_module()
     with pytest.raises(ValueError, match="block"):
         page.replace_block("no markers here", page.HEADLINE, ["x"])
+
+
+def test_the_headline_6d_column_is_the_table1_ledgers_deterministic_success():
+    from benchmarks.common import AGENT_NAMES
+
+    page = _load_page_module()
+    books = page.read_ledgers()
+    lines = page.headline(books)
+    rows = [r for r in books[page.HEADLINE_TABLE1]["summary"]["rows"] if r["kind"] in ("learned", "scripted_pusher")]
+    assert any(r["kind"] == "learned" for r in rows)
+    for row in rows:
+        label = "scripted planar pusher" if row["kind"] == "scripted_pusher" else AGENT_NAMES[row["method"]]
+        line = next(x for x in lines if x.startswith(f"| {label} |"))
+        six = line.strip("|").split("|")[3].strip()
+        # computed from the counts, not from the summary's rounded rate
+        want = " / ".join(f"{row['splits'][s]['k'] / row['splits'][s]['n']:.2f}" for s in page.SPLITS)
+        assert six.startswith(want), (label, six, want)
