@@ -114,8 +114,8 @@ def _env(spec: EpisodeSpec, camera_resolution: int, num_points: int):
 
 def run_episode(job: tuple) -> EpisodeRecord:
     """Run the planner on one episode (in a worker: each worker keeps its own envs)."""
-    from nonprehensile_gym.geometry import tilt_angle
-    from nonprehensile_gym.policies import FACE_CHANGE_ANGLE, OracleSearchPolicy
+    from nonprehensile_gym.geometry import GOAL_FACE_CHANGE_ANGLE, tilt_angle
+    from nonprehensile_gym.policies import OracleSearchPolicy
 
     spec, planner_kwargs, camera_resolution, num_points = job
     env = _env(spec, camera_resolution, num_points)
@@ -139,9 +139,9 @@ def run_episode(job: tuple) -> EpisodeRecord:
         final_distance=float(info["distance"]),
         start_tilt_deg=float(np.degrees(tilt_angle(start_quat, goal_quat))),
         final_tilt_deg=float(np.degrees(tilt_angle(quat, goal_quat))),
-        needs_face_change=bool(tilt_angle(start_quat, goal_quat) > FACE_CHANGE_ANGLE),
+        needs_face_change=bool(tilt_angle(start_quat, goal_quat) > GOAL_FACE_CHANGE_ANGLE),
         goal_raise_mm=float(1000 * (goal_z - start_z)),
-        face_changed=bool(tilt_angle(start_quat, quat) > FACE_CHANGE_ANGLE),
+        face_changed=bool(tilt_angle(start_quat, quat) > GOAL_FACE_CHANGE_ANGLE),
         simulated_pokes=simulated, physics_error=str(info.get("physics_error", "")),
         wall_s=time.perf_counter() - start,
     )  # fmt: skip

@@ -254,8 +254,8 @@ def reference_episode(job: tuple) -> dict:
     import gymnasium as gym
 
     import nonprehensile_gym  # noqa: F401  (registers the ids)
-    from nonprehensile_gym.geometry import tilt_angle
-    from nonprehensile_gym.policies import FACE_CHANGE_ANGLE, OracleSearchPolicy, planar_push_policy
+    from nonprehensile_gym.geometry import GOAL_FACE_CHANGE_ANGLE, tilt_angle
+    from nonprehensile_gym.policies import OracleSearchPolicy, planar_push_policy
 
     kind, env_id, object_set, split, name, seed, num_points, camera_resolution, planner = job
     key = (kind, env_id, object_set, split, num_points, camera_resolution)
@@ -284,8 +284,8 @@ def reference_episode(job: tuple) -> dict:
     return {"split": split, "object": name, "seed": seed, "category": info["category"],
             "success": float(info["is_success"]), "distance": round(float(info["distance"]), 5), "pokes": pokes,
             "invalid_pokes": invalid, "start_tilt_deg": round(float(np.degrees(tilt)), 2),
-            "needs_face_change": bool(tilt > FACE_CHANGE_ANGLE),
-            "face_changed": bool(tilt_angle(start_quat, info["object_pose"][3:]) > FACE_CHANGE_ANGLE),
+            "needs_face_change": bool(tilt > GOAL_FACE_CHANGE_ANGLE),
+            "face_changed": bool(tilt_angle(start_quat, info["object_pose"][3:]) > GOAL_FACE_CHANGE_ANGLE),
             "simulated_pokes": simulated, "physics_error": str(info.get("physics_error", "")),
             "wall_s": round(time.perf_counter() - start, 2)}  # fmt: skip
 

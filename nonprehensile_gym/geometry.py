@@ -80,8 +80,17 @@ def up_in_object(quat: np.ndarray) -> np.ndarray:
 
 
 FACE_CHANGE_ANGLE = float(np.deg2rad(20.0))
-"""rad: two orientations whose ``tilt_angle`` exceeds this rest on different faces (the
-benchmarks' rule for a face change: a flip, topple, roll or raise)."""
+"""rad: two orientations whose ``tilt_angle`` exceeds this rest on different faces, by the rule of
+the poke and policy analyses (``benchmarks/primitive.py``, ``experiments/diversity.py`` and
+``experiments/face_changes.py``: what one poke did, which face a policy left the object on)."""
+
+GOAL_FACE_CHANGE_ANGLE = float(np.deg2rad(45.0))
+"""rad: a start and a goal whose ``tilt_angle`` exceeds this rest on different faces, so the goal
+needs a face change, by the rule of the planner's solvability and the Table 1 protocol (what an
+episode asks; also whether it made one). Looser than ``FACE_CHANGE_ANGLE`` because it sorts
+episodes, whose start and goal are both resting poses: a round object lying on its side has
+resting poses a small roll apart (procedural44's bottles, cans and pill bottles list poses 11-15
+deg apart), and a goal a small roll away is reached by pushing it, not by a face change."""
 
 
 def tilt_angle(quaternion_a, quaternion_b) -> float:

@@ -102,10 +102,6 @@ def evaluate(env, policy, episodes: int, seed: int) -> dict:
 # ==========================================================================================
 # The oracle search planner (PRIVILEGED: it reads and simulates the environment's state).
 
-FACE_CHANGE_ANGLE = float(np.deg2rad(45.0))
-"""Resting faces differ when the world up-vector, seen in the object frame, differs by more
-than this, rad (yaw about the vertical leaves it unchanged)."""
-
 TILT_GOAL_ANGLE = float(np.deg2rad(20.0))
 """Above this tilt error (rad) the "rotate" candidates turn the object toward the goal's
 up-vector; below it they turn it about the vertical (yaw)."""

@@ -39,8 +39,8 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from nonprehensile_gym.env import PoseAlign6DEnv  # noqa: E402
-from nonprehensile_gym.geometry import tilt_angle, up_in_object  # noqa: E402
-from nonprehensile_gym.policies import FACE_CHANGE_ANGLE, OracleSearchPolicy  # noqa: E402
+from nonprehensile_gym.geometry import GOAL_FACE_CHANGE_ANGLE, tilt_angle, up_in_object  # noqa: E402
+from nonprehensile_gym.policies import OracleSearchPolicy  # noqa: E402
 from nonprehensile_gym.rendering import save_video  # noqa: E402
 
 MAX_POKES = 10
@@ -83,11 +83,11 @@ def _fits(scene: str, info: dict) -> bool:
     start, goal = info["object_pose"], info["goal_pose"]
     tilt = tilt_angle(start[3:], goal[3:])
     if scene == "stand_up":
-        return goal[2] - start[2] >= RAISE_HEIGHT and tilt > FACE_CHANGE_ANGLE
+        return goal[2] - start[2] >= RAISE_HEIGHT and tilt > GOAL_FACE_CHANGE_ANGLE
     if scene == "cube_side":
-        return tilt > FACE_CHANGE_ANGLE
+        return tilt > GOAL_FACE_CHANGE_ANGLE
     upright = up_in_object(goal[3:])[2] > 0.9  # the goal has the opening up
-    return upright and tilt > FACE_CHANGE_ANGLE
+    return upright and tilt > GOAL_FACE_CHANGE_ANGLE
 
 
 def _wall_gap(env) -> float:
@@ -127,14 +127,14 @@ def find(scene: str, args) -> Found | None:
             obs, _, terminated, truncated, info = env.step(action)
             after, goal = info["object_pose"], info["goal_pose"]
             # the key poke brings the object onto the goal's face (for a stand-up: raising it)
-            onto_goal_face = (tilt_angle(before[3:], goal[3:]) > FACE_CHANGE_ANGLE
-                              and tilt_angle(after[3:], goal[3:]) < FACE_CHANGE_ANGLE)  # fmt: skip
+            onto_goal_face = (tilt_angle(before[3:], goal[3:]) > GOAL_FACE_CHANGE_ANGLE
+                              and tilt_angle(after[3:], goal[3:]) < GOAL_FACE_CHANGE_ANGLE)  # fmt: skip
             raised = after[2] - before[2] >= RAISE_HEIGHT
             if key_poke is None and onto_goal_face and (raised or scene != "stand_up"):
                 key_poke, wall = t, gap < WALL_NEAR
             if terminated or truncated:
                 break
-        face_changed = tilt_angle(start_quat, info["object_pose"][3:]) > FACE_CHANGE_ANGLE
+        face_changed = tilt_angle(start_quat, info["object_pose"][3:]) > GOAL_FACE_CHANGE_ANGLE
         print(f"  {scene}: seed {seed} {info['object']}: solved {info['is_success']}, "
               f"face change {face_changed}, "
               f"key poke {key_poke}, against a wall {wall}, {len(actions)} pokes", flush=True)  # fmt: skip

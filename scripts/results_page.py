@@ -309,36 +309,37 @@ def table1_rates(books: dict, stem: str = HEADLINE_TABLE1) -> dict[str, str]:
 
 def headline(books: dict) -> list[str]:
     """The page's first table: the bf16 final models of both learned tasks, seeds pooled, and the
-    Table 1 ledger's 6D rows, beside the scripted pusher and the random policy."""
+    Table 1 ledger's 6D rows where it exists, beside the scripted pusher and the random policy."""
     cube = pooled([r for r in final_runs(books, TASKS[0]) if r["episodes"] == 200])
     planar = pooled([r for r in final_runs(books, TASKS[1]) if r["episodes"] == 96])
-    six = table1_rates(books)
+    book = books.get(HEADLINE_TABLE1)
+    six = table1_rates(books) if book else None
     rows = []
     for agent in AGENTS:
         c, p = cube.get((agent, "bf16", 200)), planar.get((agent, "bf16", 96))
         rows.append([AGENT_NAMES[agent],
                      None if c is None else f"{rate(*c['train'][:2])} ({len(c['seeds'])})",
                      None if p is None else f"{' / '.join(f'{p[s][0] / p[s][1]:.2f}' for s in SPLITS)} "
-                                            f"({len(p['seeds'])})",
-                     six.get(agent)])  # fmt: skip
+                                            f"({len(p['seeds'])})"])  # fmt: skip
+        rows[-1] += [six.get(agent)] if book else []
     unseen = scripted(books, "the same, unseen instances")
     rows.append(["scripted planar pusher", scripted(books, "cube-planar"),
-                 None if unseen is None else f"{scripted(books, 'PoseAlignPlanar-v0 as registered')} / {unseen}",
-                 six.get("scripted_pusher")])  # fmt: skip
+                 None if unseen is None else f"{scripted(books, 'PoseAlignPlanar-v0 as registered')} / {unseen}"]
+                + ([six.get("scripted_pusher")] if book else []))  # fmt: skip
     randoms = [books.get(f"learning_{t}", {}).get("random_policy") for t in HEADLINE_TASKS]
-    rows.append(["random policy"] + [None if r is None else f"{r['success']:.2f}" for r in randoms] + [None])
-    lines = table(["agent", "`PoseAlignCubePlanar-v0`: success, 200 episodes (seeds)",
-                   "`PoseAlignPlanar-v0`: train / unseen instance / unseen category, 96 episodes each (seeds)",
-                   "`PoseAlign6D-v0`, Table 1 protocol: train / unseen instance / unseen category, 200 episodes each "
-                   "(seeds)"], rows)  # fmt: skip
-    book = books.get(HEADLINE_TABLE1, {})
-    precision = sorted({r["precision"] for r in book.get("summary", {}).get("rows", []) if r["kind"] == "learned"})
-    return lines + ["", "Final models after 50k env steps with `--preset cpu`, seeds pooled (95 % Wilson interval "
-                    "on the cube), on shared 2-core CPU VMs. The cube and planar columns: bf16, the pusher and the "
-                    "random policy on 100 episodes. The 6D column: the deterministic policy on the paper's Table 1 "
-                    f"protocol at the `cpu` budget ({', '.join(precision) or '-'}; the paper's own figures, at 200k "
-                    "env steps with its network on a GPU, are beside ours in the results page's Table 1 section); '-' "
-                    "where no run has finished."]  # fmt: skip
+    rows.append(["random policy"] + [None if r is None else f"{r['success']:.2f}" for r in randoms] + [None] * bool(book))
+    header = ["agent", "`PoseAlignCubePlanar-v0`: success, 200 episodes (seeds)",
+              "`PoseAlignPlanar-v0`: train / unseen instance / unseen category, 96 episodes each (seeds)"]
+    note = ("Final models after 50k env steps with `--preset cpu`, seeds pooled (95 % Wilson interval on the cube), on "
+            "shared 2-core CPU VMs. The cube and planar columns: bf16, the pusher and the random policy on 100 episodes.")
+    if book:
+        header.append("`PoseAlign6D-v0`, Table 1 protocol: train / unseen instance / unseen category, 200 episodes "
+                      "each (seeds)")
+        precision = sorted({r["precision"] for r in book["summary"]["rows"] if r["kind"] == "learned"})
+        note += (" The 6D column: the deterministic policy on the paper's Table 1 protocol at the `cpu` budget "
+                 f"({', '.join(precision) or '-'}; the paper's own figures, at 200k env steps with its network on a "
+                 "GPU, are beside ours in the results page's Table 1 section); '-' where no run has finished.")
+    return table(header, rows) + ["", note]
 
 
 def agent_wall_times(books: dict) -> dict[str, str]:
