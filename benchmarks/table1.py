@@ -33,8 +33,9 @@ The protocol, step by step:
    prefix of a longer one. It is written once to ``<runs-dir>/table1_<budget>/protocol_<n>.json``.
 3. Evaluation. Each final model, deterministic, by the agent itself: ``python agents/<agent>.py
    --load-model M --eval-only --eval-protocol P --eval-out O`` (through the launcher, in a
-   scratch folder); every episode's success, final distance and ``physics_error`` (the env's
-   message when a diverged simulation ended it, else "") go to the ledger.
+   scratch folder); every episode's success, final distance, final tilt to the goal's up direction
+   and ``physics_error`` (the env's message when a diverged simulation ended it, else "") go to the
+   ledger.
 4. References on the same episodes, in this process (or ``--jobs`` worker processes): the scripted
    planar pusher (``nonprehensile_gym.policies.planar_push_policy``, its tie-breaking generator
    seeded with the episode's seed) and the privileged oracle search planner
@@ -54,8 +55,9 @@ The protocol, step by step:
    unseen category, unseen instance, train), seeds pooled, the paper's numbers beside ours,
    labelled with the paper's budget (200 runs, 200k env steps, PointNet++ on a GPU); success on
    goals that need a face change vs the same face; success per category; the failures (final
-   distance of the failed episodes, near misses within twice the success distance, the share of
-   invalid pokes and the episodes a diverged simulation ended, where recorded); and the learning
+   distance of the failed episodes, near misses within twice the success distance, those that
+   ended on the goal's face, the share of invalid pokes and the episodes a diverged simulation
+   ended, where recorded); and the learning
    curves (success vs env steps, mean and spread over seeds, ``scripts/plot_curves.py``) to ``--plot``.
 
 A run or an evaluation that failed (with Ray: after its retries) is left out of the table, named,
@@ -250,6 +252,7 @@ def reference_episode(job: tuple) -> dict:
     job: (kind "scripted_pusher" | "oracle_planner", env_id, object_set, split, object, seed, num_points,
     camera_resolution, planner kwargs). Returns {"split", "object", "seed", "category", "success",
     "distance" (m), "pokes", "invalid_pokes", "start_tilt_deg", "needs_face_change", "face_changed",
+    "final_tilt_deg" (the final up direction's angle to the goal's, object frame),
     "simulated_pokes", "physics_error", "wall_s"}."""
     import gymnasium as gym
 
@@ -286,12 +289,13 @@ def reference_episode(job: tuple) -> dict:
             "invalid_pokes": invalid, "start_tilt_deg": round(float(np.degrees(tilt)), 2),
             "needs_face_change": bool(tilt > GOAL_FACE_CHANGE_ANGLE),
             "face_changed": bool(tilt_angle(start_quat, info["object_pose"][3:]) > GOAL_FACE_CHANGE_ANGLE),
+            "final_tilt_deg": round(float(np.degrees(tilt_angle(info["object_pose"][3:], goal_quat))), 2),
             "simulated_pokes": simulated, "physics_error": str(info.get("physics_error", "")),
             "wall_s": round(time.perf_counter() - start, 2)}  # fmt: skip
 
 
-EPISODE_FIELDS = ("success", "distance", "pokes", "invalid_pokes", "face_changed", "simulated_pokes",
-                  "physics_error", "wall_s")  # fmt: skip
+EPISODE_FIELDS = ("success", "distance", "pokes", "invalid_pokes", "face_changed", "final_tilt_deg",
+                  "simulated_pokes", "physics_error", "wall_s")  # fmt: skip
 """Per-episode lists of a reference row's split (beside "objects" and "seeds"); a field that an older
 ledger's episode lacks is None there ("physics_error": "" for none, the env's message for a
 diverged simulation)."""
@@ -352,15 +356,17 @@ def summarise_row(label: str, method: str, kind: str, splits: list[dict], episod
     "distance", ...}} each; episodes: the ledger's protocol table, {split: [[object, seed, category,
     needs face change, start tilt], ...]}). Success with its Wilson 95 % interval per split, on
     face-change goals and same-face goals, per category; the failed episodes' final distance
-    (cm: quartiles), near misses (< twice the success distance), invalid pokes and diverged
-    simulations (where recorded; a diverged episode's distance, read from the broken state, is left
-    out of the distances)."""
+    (cm: quartiles), near misses (< twice the success distance), those left on the goal's face
+    (final up direction within ``GOAL_FACE_CHANGE_ANGLE`` of the goal's: a miss in place or yaw, not
+    in face), invalid pokes and diverged simulations (where recorded; a diverged episode's distance,
+    read from the broken state, is left out of the distances)."""
+    from nonprehensile_gym.geometry import GOAL_FACE_CHANGE_ANGLE
     from nonprehensile_gym.reward import SUCCESS_DISTANCE
 
     row = {"label": label, "method": method, "kind": kind, "seeds": seeds, "splits": {}, "face": {},
            "categories": {}}  # fmt: skip
     failures, invalid, pokes, diverged = [], 0, 0, 0
-    near = need = 0
+    near = need = on_face = 0
     for split in COLUMNS:
         parts = [s[split] for s in splits if split in s]
         if not parts:
@@ -378,23 +384,27 @@ def summarise_row(label: str, method: str, kind: str, splits: list[dict], episod
             cats.setdefault(info[key][0], []).append(ok)
         row["categories"][split] = {c: [round(sum(v)), len(v)] for c, v in sorted(cats.items())}
         errors = [e for p in parts for e in p.get("physics_error") or [None] * len(p["success"])]
-        for ok, d, key, error in zip(success, distance, keys, errors):
+        tilts = [t for p in parts for t in p.get("final_tilt_deg") or [None] * len(p["success"])]
+        for ok, d, key, error, tilt in zip(success, distance, keys, errors, tilts):
             if error:
                 diverged += 1
             elif not ok:
                 failures.append(d)
                 near += d < 2 * SUCCESS_DISTANCE
+                on_face += tilt is not None and tilt <= np.degrees(GOAL_FACE_CHANGE_ANGLE)
             need += not ok and info[key][1]
         if all("invalid_pokes" in p for p in parts):
             invalid += sum(x for p in parts for x in p["invalid_pokes"])
             pokes += sum(x for p in parts for x in p["pokes"])
     recorded = all("invalid_pokes" in s[split] for s in splits for split in s)
     errors_recorded = all(e is not None for s in splits for split in s for e in s[split].get("physics_error") or [None])
+    tilts_recorded = all(t is not None for s in splits for split in s for t in s[split].get("final_tilt_deg") or [None])
     q = np.percentile(failures, [25, 50, 75]) if failures else [None] * 3
     row["failures"] = {"n": len(failures) + diverged, "p25_cm": _cm(q[0]), "median_cm": _cm(q[1]),
                        "p75_cm": _cm(q[2]), "near_miss": int(near), "needs_face_change": int(need),
                        "invalid_poke_share": round(invalid / pokes, 4) if recorded and pokes else None,
-                       "diverged": diverged if errors_recorded else None}  # fmt: skip
+                       "diverged": diverged if errors_recorded else None,
+                       "on_goal_face": int(on_face) if tilts_recorded else None}  # fmt: skip
     return row
 
 
@@ -518,6 +528,8 @@ def markdown(book: dict, level: str = "###") -> list[str]:
     out += [f"{level}# How the final models fail", "",
             "Over the failed episodes of all splits: the final distance (cm: median [quartiles]), near misses "
             "(final distance under twice the 3 cm success distance), failures on goals that need a face change, "
+            "failures that ended on the goal's face (the final up direction within 45 deg of the goal's: a miss in "
+            "place or yaw, not in face), "
             "the share of all the row's pokes that were invalid (the pre-contact pose in collision or out of "
             "reach: the env ran no motion), and the episodes that a diverged simulation ended (the env's "
             "`physics_error`: a failure of the physics, not of the policy; left out of the distances). 'not "
@@ -528,9 +540,10 @@ def markdown(book: dict, level: str = "###") -> list[str]:
         dist = "-" if f["median_cm"] is None else f"{f['median_cm']:.1f} [{f['p25_cm']:.1f}, {f['p75_cm']:.1f}]"
         share = "not recorded" if f["invalid_poke_share"] is None else f"{f['invalid_poke_share']:.2f}"
         diverged = "not recorded" if f.get("diverged") is None else f["diverged"]
-        body.append([r["label"], f["n"], dist, f["near_miss"], f["needs_face_change"], share, diverged])
+        on_face = "not recorded" if f.get("on_goal_face") is None else f["on_goal_face"]
+        body.append([r["label"], f["n"], dist, f["near_miss"], f["needs_face_change"], on_face, share, diverged])
     out += _table(["method", "failures", "final distance (cm)", "near misses", "needed a face change",
-                   "invalid pokes", "diverged"], body) + [""]  # fmt: skip
+                   "ended on the goal's face", "invalid pokes", "diverged"], body) + [""]  # fmt: skip
     learned = [r for r in book["runs"] if r.get("eval_success")]
     if learned:
         out += ["Learning runs: " + "; ".join(

@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from nonprehensile_gym.geometry import tilt_angle
 from nonprehensile_gym.objects import load_object_set
 from nonprehensile_gym.registration import ENV_IDS
 from nonprehensile_rl.envs import env_kwargs, to_tensor
@@ -59,8 +60,10 @@ def evaluate(
     the policy, torch's in a forked state), so that an evaluation is reproducible and leaves the
     training run's generators as they were. Returns {split: {"success":
     [...], "distance": [...] (m), "objects": [...], "seeds": [...], "pokes": [...], "invalid_pokes":
-    [...], "physics_error": [...]}}, one entry per episode (invalid pokes: pokes whose pre-contact
-    pose was in collision or unreachable; physics_error: the env's message when the simulation
+    [...], "final_tilt_deg": [...], "physics_error": [...]}}, one entry per episode (invalid pokes:
+    pokes whose pre-contact pose was in collision or unreachable; final_tilt_deg: the angle between
+    the object's up direction and the goal's at the end, both in the object frame, deg (``tilt_angle``:
+    which face it was left on, whatever its yaw); physics_error: the env's message when the simulation
     diverged and ended the episode, else "", so that a failure of the physics is never counted as
     the policy's silently, and its final distance, read from the broken state, can be set aside)."""
     ids = ENV_IDS[args.env_id]
@@ -72,7 +75,8 @@ def evaluate(
         m.eval()
     for split, rows in episodes.items():
         res = results[split] = {
-            key: [] for key in ("success", "distance", "objects", "seeds", "pokes", "invalid_pokes", "physics_error")
+            key: []
+            for key in ("success", "distance", "objects", "seeds", "pokes", "invalid_pokes", "final_tilt_deg", "physics_error")
         }
         for name, seed in rows:
             env = eval_envs.get(split)
@@ -104,6 +108,7 @@ def evaluate(
             res["seeds"].append(seed)
             res["pokes"].append(pokes)
             res["invalid_pokes"].append(invalid)
+            res["final_tilt_deg"].append(round(float(np.degrees(tilt_angle(info["object_pose"][3:], info["goal_pose"][3:]))), 2))
             res["physics_error"].append(str(info.get("physics_error") or ""))
     for m in modules:
         m.train()

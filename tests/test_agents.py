@@ -414,3 +414,28 @@ def test_a_training_run_counts_the_episodes_a_diverged_simulation_ended(tmp_path
     assert saved["physics_errors"] == 1
     # 30 steps: 1 diverged (step 5) and 3 that only reset the env (6, 17, 28: after 5 and two 10-poke episodes)
     assert len(saved["buffer"]["location"]) == made["due"] == 30 - 1 - 3
+
+
+def test_an_evaluation_records_the_face_each_episode_ended_on():
+    """``final_tilt_deg`` is the angle between the object's final up direction and the goal's (object
+    frame, deg): replaying an episode's actions on a fresh env and reading its last info gives it."""
+    from nonprehensile_gym.geometry import tilt_angle
+    from nonprehensile_rl.envs import env_kwargs
+    from nonprehensile_rl.evaluation import evaluate
+
+    args = small_args(hysac, env_id="PoseAlignCube6D-v0", eval_episodes=2)
+    actions = []
+
+    def policy(points, flow, rng):  # the same poke from a different point every step
+        actions.append((len(actions) * 7) % args.num_points)  # an object point
+        return np.array([actions[-1]]), np.array([[0.0, 1.0, 0.5]], np.float32)
+
+    result = evaluate(policy, args, "cpu", {})["train"]
+    env = gym.make(args.env_id, **env_kwargs(args, "train"))
+    it = iter(actions)
+    for name, seed, tilt, pokes in zip(result["objects"], result["seeds"], result["final_tilt_deg"], result["pokes"]):
+        env.reset(seed=seed, options={"object": name})
+        for _ in range(pokes):
+            _, _, _, _, info = env.step({"location": next(it), "motion": np.array([0.0, 1.0, 0.5], np.float32)})
+        assert tilt == round(float(np.degrees(tilt_angle(info["object_pose"][3:], info["goal_pose"][3:]))), 2)
+        assert 0.0 <= tilt <= 180.0

@@ -153,12 +153,12 @@ def _book() -> dict:
     runs = [
         {"agent": "hacman", "seed": 1, "precision": "fp32", "finished": True, "env_steps": 50_000, "protocol_sha256": "abc",
          "eval_success": [[5000, 0.1], [50000, 0.5]],
-         "splits": {"unseen_category": split(uc, [1, 1, 0, 1], [0.01, 0.02, 0.05, 0.02]),
-                    "train": split(tr, [1, 0], [0.01, 0.2])}},
+         "splits": {"unseen_category": split(uc, [1, 1, 0, 1], [0.01, 0.02, 0.05, 0.02], final_tilt_deg=[0, 5, 30, 2]),
+                    "train": split(tr, [1, 0], [0.01, 0.2], final_tilt_deg=[0, 90])}},
         {"agent": "hacman", "seed": 2, "precision": "fp32", "finished": True, "env_steps": 50_000, "protocol_sha256": "abc",
          "eval_success": [[5000, 0.0], [50000, 0.25]],
-         "splits": {"unseen_category": split(uc, [0, 1, 0, 1], [0.3, 0.02, 0.1, 0.01]),
-                    "train": split(tr, [1, 1], [0.01, 0.02])}},
+         "splits": {"unseen_category": split(uc, [0, 1, 0, 1], [0.3, 0.02, 0.1, 0.01], final_tilt_deg=[3, 0, 120, 1]),
+                    "train": split(tr, [1, 1], [0.01, 0.02], final_tilt_deg=[0, 2])}},
     ]  # fmt: skip
     pusher = {"config": {}, "episodes_run": {"unseen_category": 4, "train": 2},
               "splits": {"unseen_category": split(uc, [0, 1, 0, 0], [0.2, 0.01, 0.3, 0.04], pokes=[10, 2, 10, 10],
@@ -186,6 +186,8 @@ def test_the_summary_pools_seeds_and_splits_face_changes_categories_and_failures
     # failures: 0.05, 0.3, 0.1 (unseen category), 0.2 (train); near misses < 6 cm: one
     f = hacman["failures"]
     assert (f["n"], f["near_miss"], f["needs_face_change"], f["invalid_poke_share"]) == (4, 1, 4, None)
+    # left on the goal's face (final tilt <= 45 deg): seed 1's 30 deg and seed 2's 3 deg, not 90 or 120 deg
+    assert f["on_goal_face"] == 2 and pusher["failures"]["on_goal_face"] is None  # the pusher's lack the field
     assert f["median_cm"] == round(100 * float(np.median([0.05, 0.3, 0.1, 0.2])), 2)
     assert hacman["per_seed"]["2"]["train"]["k"] == 2 and hacman["paper"] == table1.PAPER["rows"]["hacman"]
     assert pusher["failures"]["invalid_poke_share"] == round(8 / 45, 4)
@@ -266,7 +268,8 @@ def test_the_report_is_in_the_papers_layout_with_the_papers_numbers_labelled():
     assert "| HACMan | 0.25 (1/4) | 1.00 (4/4) | 0.50 (1/2) | 1.00 (2/2) |" in text  # face change vs same face
     assert "| dish | unseen category | 0.00 (0/2) | 0.00 (0/1) |" in text
     # failures 20, 30, 4 cm (unseen category) and 9 cm (train); invalid pokes 8 of 45
-    assert "| scripted planar pusher | 4 | 14.5 [7.8, 22.5] | 1 | 3 | 0.18 |" in text
+    assert "| scripted planar pusher | 4 | 14.5 [7.8, 22.5] | 1 | 3 | not recorded | 0.18 |" in text
+    assert "| HACMan | 4 | 15.0 [8.8, 22.5] | 1 | 4 | 2 | not recorded |" in text
 
 
 def test_the_results_page_renders_a_table1_ledger_and_nothing_without_one():
@@ -339,6 +342,8 @@ def test_the_smoke_budget_end_to_end_through_the_local_pool(local_smoke):
         for split, episodes in protocol.items():  # every row on exactly the protocol's episodes
             assert [list(e) for e in zip(row["splits"][split]["objects"], row["splits"][split]["seeds"])] == episodes
             assert all(0 < d < 1 for d in row["splits"][split]["distance"])
+            assert all(0 <= t <= 180 for t in row["splits"][split]["final_tilt_deg"])  # the face it ended on
+    assert all(isinstance(r["failures"]["on_goal_face"], int) for r in book["summary"]["rows"])
     planner = book["references"]["oracle_planner"]
     assert planner["episodes_run"] == {"train": 1, "unseen_instance": 1, "unseen_category": 1}
     assert planner["config"]["planner"]["k"] == 4 and planner["config"]["num_points"] == 32
