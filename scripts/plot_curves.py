@@ -149,7 +149,7 @@ def main():
     ax.set_ylim(-0.02, 1.02)
     ax.set_title(a.env_id + (f"\n{a.budget}" if a.budget else ""), fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="best", fontsize=8)  # low 6D curves and high cube curves alike: where it hides least
     fig.tight_layout()
     a.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(a.out, dpi=120)
