@@ -477,6 +477,10 @@ def markdown(book: dict, level: str = "###") -> list[str]:
     """The report of a Table 1 ledger: the table in the paper's layout beside the paper's numbers, the
     budget statement, face change vs same face, per category, the failures. Every number is the
     ledger's ``summary``."""
+    from nonprehensile_gym.geometry import GOAL_FACE_CHANGE_ANGLE
+    from nonprehensile_gym.reward import SUCCESS_DISTANCE
+
+    face_deg, success_cm = f"{np.degrees(GOAL_FACE_CHANGE_ANGLE):.0f} deg", f"{100 * SUCCESS_DISTANCE:.0f} cm"
     rows = book["summary"]["rows"]
     columns = [c for c in COLUMNS if any(c in r["splits"] for r in rows)]
     head = [c.replace("_", " ") for c in columns]
@@ -515,7 +519,7 @@ def markdown(book: dict, level: str = "###") -> list[str]:
                "episodes of the splits (every object in turn), with the simulator as its model"
                if planner else "") + ".", ""]  # fmt: skip
     out += [f"{level}# Goals that need a face change vs the same face", "",
-            "A goal needs a face change when the start's up direction is more than 45 deg from the goal's in the "
+            f"A goal needs a face change when the start's up direction is more than {face_deg} from the goal's in the "
             "object frame (`benchmarks/solvability.py`); success (successes/episodes):", ""]  # fmt: skip
     body = [[r["label"]] + [_frac(r["face"][c][k]) if c in r["face"] else None for c in columns
                             for k in ("change", "same")] for r in rows]  # fmt: skip
@@ -527,8 +531,8 @@ def markdown(book: dict, level: str = "###") -> list[str]:
     out += _table(["category", "split"] + [r["label"] for r in rows], body) + [""]
     out += [f"{level}# How the final models fail", "",
             "Over the failed episodes of all splits: the final distance (cm: median [quartiles]), near misses "
-            "(final distance under twice the 3 cm success distance), failures on goals that need a face change, "
-            "failures that ended on the goal's face (the final up direction within 45 deg of the goal's: a miss in "
+            f"(final distance under twice the {success_cm} success distance), failures on goals that need a face change, "
+            f"failures that ended on the goal's face (the final up direction within {face_deg} of the goal's: a miss in "
             "place or yaw, not in face), "
             "the share of all the row's pokes that were invalid (the pre-contact pose in collision or out of "
             "reach: the env ran no motion), and the episodes that a diverged simulation ended (the env's "
