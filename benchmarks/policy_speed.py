@@ -89,7 +89,9 @@ def update_ms(agent, args, updates: int) -> tuple[float, int]:
     return 1e3 / out["updates_per_second"], len(out["losses"])
 
 
-def alternate_update_ms(agent_name: str, variants: dict, updates: int, rounds: int, threads: int = 1) -> dict[str, float]:
+def alternate_update_ms(
+    agent_name: str, variants: dict, updates: int, rounds: int, threads: int = 1
+) -> dict[str, float]:
     """{label: ms per update} of one agent's own training loop (``--preset cpu`` in float32,
     ``updates`` updates a run) under each of ``variants`` ({label: fn(agent module) -> context
     manager that puts the variant in place and takes it out}), timed alternately for ``rounds``
@@ -100,7 +102,12 @@ def alternate_update_ms(agent_name: str, variants: dict, updates: int, rounds: i
     times: dict[str, list[float]] = {label: [] for label in variants}
     for _ in range(rounds):
         for label, variant in variants.items():
-            with variant(agent), in_scratch_folder(), contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            with (
+                variant(agent),
+                in_scratch_folder(),
+                contextlib.redirect_stdout(io.StringIO()),
+                contextlib.redirect_stderr(io.StringIO()),
+            ):
                 times[label].append(update_ms(agent, args, updates)[0])
     return {label: float(np.min(t)) for label, t in times.items()}
 

@@ -47,7 +47,8 @@ The protocol, step by step:
    turn), and its episodes are cached in the ledger, so a rerun (with more) does not redo them.
 5. The ledger ``<ledger-dir>/table1_<budget>.json`` (``docs/results/`` by default; the smoke budget
    writes under ``--runs-dir`` unless given): per row and split every episode's object, seed,
-   success and final distance (m); per protocol episode its category and whether its goal needs
+   success, final distance (m) and final tilt to the goal's up direction (deg), with the pokes,
+   invalid pokes and ``physics_error``; per protocol episode its category and whether its goal needs
    a face change (the start's up direction more than 45 deg from the goal's in the object frame,
    ``benchmarks/solvability.py``'s definition); the learning curves' series; and the summary
    that is printed and shown on the results page (``scripts/results_page.py``).

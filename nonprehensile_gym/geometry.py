@@ -81,16 +81,18 @@ def up_in_object(quat: np.ndarray) -> np.ndarray:
 
 FACE_CHANGE_ANGLE = float(np.deg2rad(20.0))
 """rad: two orientations whose ``tilt_angle`` exceeds this rest on different faces, by the rule of
-the poke and policy analyses (``benchmarks/primitive.py``, ``experiments/diversity.py`` and
-``experiments/face_changes.py``: what one poke did, which face a policy left the object on)."""
+the poke and planar-policy analyses (``benchmarks/primitive.py``, ``experiments/diversity.py`` and
+``experiments/face_changes.py``: what one poke did, whether a planar policy left its face)."""
 
 GOAL_FACE_CHANGE_ANGLE = float(np.deg2rad(45.0))
 """rad: a start and a goal whose ``tilt_angle`` exceeds this rest on different faces, so the goal
-needs a face change, by the rule of the planner's solvability and the Table 1 protocol (what an
-episode asks; also whether it made one). Looser than ``FACE_CHANGE_ANGLE`` because it sorts
-episodes, whose start and goal are both resting poses: a round object lying on its side has
-resting poses a small roll apart (procedural44's bottles, cans and pill bottles list poses 11-15
-deg apart), and a goal a small roll away is reached by pushing it, not by a face change."""
+needs a face change (and an episode that ends within it of the goal's up direction ended on the
+goal's face), by the rule of the planner's solvability study and of the Table 1 protocol, which
+sorts its episodes by it so that its face-change figures compare with the planner's. Coarser than
+``FACE_CHANGE_ANGLE``: resting poses up to 45 deg apart count as one face. Of procedural44's 2,334
+pairs of stable poses of one object, 389 lie within 45 deg (90 within 20), nearly all of them
+round objects (bottles, pill bottles, cans, salt shakers, cups, plant containers) lying on their
+side a roll apart, which a push reaches; a face change by this rule is a flip, topple or stand-up."""
 
 
 def tilt_angle(quaternion_a, quaternion_b) -> float:

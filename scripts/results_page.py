@@ -298,12 +298,20 @@ def scripted(books: dict, label: str, column: str = "procedural44") -> str | Non
 
 def table1_rates(books: dict, stem: str = HEADLINE_TABLE1) -> dict[str, str]:
     """{method: "train / unseen instance / unseen category"} of a Table 1 ledger's summary (the
-    deterministic policy, seeds pooled; the reference rows on their own episodes), with the seed
-    count of the learned rows; {} without the ledger."""
-    out = {}
-    for row in books.get(stem, {}).get("summary", {}).get("rows", []):
-        rates = " / ".join(f"{row['splits'][s]['rate']:.2f}" for s in SPLITS if s in row["splits"])
-        out[row["method"]] = rates + (f" ({len(row['seeds'])})" if row["kind"] == "learned" else "")
+    deterministic policy, seeds pooled, from the success counts; '-' for a split without episodes),
+    the learned rows with their seed count, and, where an agent has rows of several precisions, each
+    labelled with its precision, joined by "; "; {} without the ledger."""
+    rows = books.get(stem, {}).get("summary", {}).get("rows", [])
+    precisions = defaultdict(int)
+    for row in rows:
+        precisions[row["method"]] += row["kind"] == "learned"
+    out: dict[str, str] = {}
+    for row in rows:
+        cell = " / ".join(f"{row['splits'][s]['k'] / row['splits'][s]['n']:.2f}" if s in row["splits"] else "-"
+                          for s in SPLITS)  # fmt: skip
+        if row["kind"] == "learned":
+            cell += f" ({len(row['seeds'])}" + (f", {row['precision']})" if precisions[row["method"]] > 1 else ")")
+        out[row["method"]] = f"{out[row['method']]}; {cell}" if row["method"] in out else cell
     return out
 
 
@@ -333,8 +341,8 @@ def headline(books: dict) -> list[str]:
     note = ("Final models after 50k env steps with `--preset cpu`, seeds pooled (95 % Wilson interval on the cube), on "
             "shared 2-core CPU VMs. The cube and planar columns: bf16, the pusher and the random policy on 100 episodes.")
     if book:
-        header.append("`PoseAlign6D-v0`, Table 1 protocol: train / unseen instance / unseen category, 200 episodes "
-                      "each (seeds)")
+        header.append("`PoseAlign6D-v0`, Table 1 protocol: train / unseen instance / unseen category, "
+                      f"{book['protocol']['episodes_per_split']} episodes each (seeds)")
         precision = sorted({r["precision"] for r in book["summary"]["rows"] if r["kind"] == "learned"})
         note += (" The 6D column: the deterministic policy on the paper's Table 1 protocol at the `cpu` budget "
                  f"({', '.join(precision) or '-'}; the paper's own figures, at 200k env steps with its network on a "

@@ -418,24 +418,27 @@ def test_a_training_run_counts_the_episodes_a_diverged_simulation_ended(tmp_path
 
 def test_an_evaluation_records_the_face_each_episode_ended_on():
     """``final_tilt_deg`` is the angle between the object's final up direction and the goal's (object
-    frame, deg): replaying an episode's actions on a fresh env and reading its last info gives it."""
-    from nonprehensile_gym.geometry import tilt_angle
-    from nonprehensile_rl.envs import env_kwargs
+    frame, deg), read at the episode's end, not at its start: the policy tips the cube onto a side
+    before its first poke, and the record is the final state's, which the env still holds."""
+    from nonprehensile_gym.geometry import quat_multiply, tilt_angle
     from nonprehensile_rl.evaluation import evaluate
 
-    args = small_args(hysac, env_id="PoseAlignCube6D-v0", eval_episodes=2)
-    actions = []
+    args = small_args(hysac, env_id="PoseAlignCubePlanar-v0", eval_episodes=1)  # goal on the start's face
+    envs: dict = {}
+    start = []
 
-    def policy(points, flow, rng):  # the same poke from a different point every step
-        actions.append((len(actions) * 7) % args.num_points)  # an object point
-        return np.array([actions[-1]]), np.array([[0.0, 1.0, 0.5]], np.float32)
+    def policy(points, flow, rng):
+        task = envs["train"].unwrapped.task
+        if not start:  # a quarter turn about world x, lifted clear of the floor: it lands on a side
+            q = task.physics.object_quaternion()
+            start.append(q)
+            side = quat_multiply(np.array([np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0]), q)
+            task.physics.set_object_pose(task.physics.object_position() + [0.0, 0.0, 0.03], side)
+        return np.zeros(1, np.int64), np.zeros((1, 3), np.float32)
 
-    result = evaluate(policy, args, "cpu", {})["train"]
-    env = gym.make(args.env_id, **env_kwargs(args, "train"))
-    it = iter(actions)
-    for name, seed, tilt, pokes in zip(result["objects"], result["seeds"], result["final_tilt_deg"], result["pokes"]):
-        env.reset(seed=seed, options={"object": name})
-        for _ in range(pokes):
-            _, _, _, _, info = env.step({"location": next(it), "motion": np.array([0.0, 1.0, 0.5], np.float32)})
-        assert tilt == round(float(np.degrees(tilt_angle(info["object_pose"][3:], info["goal_pose"][3:]))), 2)
-        assert 0.0 <= tilt <= 180.0
+    (tilt,) = evaluate(policy, args, "cpu", envs)["train"]["final_tilt_deg"]
+    info = envs["train"].unwrapped.task.info()
+    final, goal = info["object_pose"][3:], info["goal_pose"][3:]
+    assert np.degrees(tilt_angle(start[0], final)) > 45  # it ended on another face than it started on
+    assert tilt == round(float(np.degrees(tilt_angle(final, goal))), 2)
+    assert tilt > 45 and np.degrees(tilt_angle(start[0], goal)) < 1  # so the start's tilt would not pass

@@ -102,3 +102,31 @@ def test_gpu_check_runs_end_to_end_in_its_cpu_mode(tmp_path):
     assert report["env"][0]["env_steps_per_s"] > 0
     assert report["training"]["env_steps_per_s"] > 0 and report["training"]["bottleneck"] in ("envs", "learner")
     assert report["determinism"]["identical"] is True
+
+
+def test_alternate_update_ms_times_the_variants_in_turn_and_keeps_each_ones_fastest(monkeypatch):
+    """pool_speed's and mish_speed's ratios rest on it: the variants alternate round by round (so that
+    each sees the same machine state), each run under its own variant only, the agent module as it
+    was afterwards, and the result in the variants' order."""
+    from benchmarks import policy_speed
+
+    calls = []
+
+    @contextlib.contextmanager
+    def marked(agent, label):
+        agent.marker = label
+        try:
+            yield
+        finally:
+            del agent.marker
+
+    def fake_update_ms(agent, args, updates):
+        calls.append(agent.marker)
+        return {"slow": 10.0, "fast": 4.0}[agent.marker] - len(calls), updates
+
+    monkeypatch.setattr(policy_speed, "update_ms", fake_update_ms)
+    variants = {"slow": lambda agent: marked(agent, "slow"), "fast": lambda agent: marked(agent, "fast")}
+    out = policy_speed.alternate_update_ms("hysac", variants, updates=2, rounds=3)
+    assert calls == ["slow", "fast"] * 3
+    assert list(out) == ["slow", "fast"] and out == {"slow": 10.0 - 5, "fast": 4.0 - 6}
+    assert not hasattr(policy_speed.load_agent("hysac"), "marker")

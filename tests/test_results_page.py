@@ -88,6 +88,23 @@ def test_the_headline_6d_column_is_the_table1_ledgers_deterministic_success():
         label = "scripted planar pusher" if row["kind"] == "scripted_pusher" else AGENT_NAMES[row["method"]]
         line = next(x for x in lines if x.startswith(f"| {label} |"))
         six = line.strip("|").split("|")[3].strip()
-        # computed from the counts, not from the summary's rounded rate
         want = " / ".join(f"{row['splits'][s]['k'] / row['splits'][s]['n']:.2f}" for s in page.SPLITS)
-        assert six.startswith(want), (label, six, want)
+        assert want in six, (label, six, want)
+
+
+def test_the_headline_6d_column_labels_each_precision_and_marks_a_missing_split():
+    import copy
+
+    page = _load_page_module()
+    books = copy.deepcopy(page.read_ledgers())
+    rows = books[page.HEADLINE_TABLE1]["summary"]["rows"]
+    twin = copy.deepcopy(rows[0])  # the first agent's row again, as if run in the other precision
+    twin["precision"] = "bf16" if twin["precision"] == "fp32" else "fp32"
+    twin["splits"]["train"].update(k=100, n=200)
+    rows.insert(1, twin)
+    del rows[2]["splits"]["train"]
+    rates = page.table1_rates(books)
+    first, second = rates[rows[0]["method"]].split("; ")
+    assert first.endswith(f", {rows[0]['precision']})") and second.startswith("0.50 / ")
+    assert second.endswith(f"({len(twin['seeds'])}, {twin['precision']})")
+    assert rates[rows[2]["method"]].startswith("- / ")
