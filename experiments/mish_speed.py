@@ -14,26 +14,25 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import time
 
 import torch
 
+from benchmarks.common import best_ms
 from benchmarks.policy_speed import alternate_update_ms
 from nonprehensile_rl.blocks import Mish
 
 
 def activation_ms(fn, x: torch.Tensor, backward: bool, repeats: int) -> float:
-    """Best-of-``repeats`` ms of fn(x) (and its backward with a fixed upstream gradient)."""
+    """Best-of-``repeats`` ms of fn(x) (and its backward with a fixed upstream gradient), after one
+    untimed call; each call on a fresh leaf (a view: microseconds beside the activation's ms)."""
     g = torch.ones_like(x)
-    times = []
-    for _ in range(repeats + 1):
-        xr = x.detach().requires_grad_(backward)
-        t = time.perf_counter()
-        y = fn(xr)
+
+    def call():
+        y = fn(x.detach().requires_grad_(backward))
         if backward:
             y.backward(g)
-        times.append(time.perf_counter() - t)
-    return 1e3 * min(times[1:])
+
+    return best_ms(call, repeats)
 
 
 @contextlib.contextmanager

@@ -320,22 +320,23 @@ def headline(books: dict) -> list[str]:
     Table 1 ledger's 6D rows where it exists, beside the scripted pusher and the random policy."""
     cube = pooled([r for r in final_runs(books, TASKS[0]) if r["episodes"] == 200])
     planar = pooled([r for r in final_runs(books, TASKS[1]) if r["episodes"] == 96])
-    book = books.get(HEADLINE_TABLE1)
-    six = table1_rates(books) if book else None
+    book, six = books.get(HEADLINE_TABLE1), table1_rates(books)
     rows = []
     for agent in AGENTS:
         c, p = cube.get((agent, "bf16", 200)), planar.get((agent, "bf16", 96))
         rows.append([AGENT_NAMES[agent],
                      None if c is None else f"{rate(*c['train'][:2])} ({len(c['seeds'])})",
                      None if p is None else f"{' / '.join(f'{p[s][0] / p[s][1]:.2f}' for s in SPLITS)} "
-                                            f"({len(p['seeds'])})"])  # fmt: skip
-        rows[-1] += [six.get(agent)] if book else []
+                                            f"({len(p['seeds'])})",
+                     six.get(agent)])  # fmt: skip
     unseen = scripted(books, "the same, unseen instances")
     rows.append(["scripted planar pusher", scripted(books, "cube-planar"),
-                 None if unseen is None else f"{scripted(books, 'PoseAlignPlanar-v0 as registered')} / {unseen}"]
-                + ([six.get("scripted_pusher")] if book else []))  # fmt: skip
+                 None if unseen is None else f"{scripted(books, 'PoseAlignPlanar-v0 as registered')} / {unseen}",
+                 six.get("scripted_pusher")])  # fmt: skip
     randoms = [books.get(f"learning_{t}", {}).get("random_policy") for t in HEADLINE_TASKS]
-    rows.append(["random policy"] + [None if r is None else f"{r['success']:.2f}" for r in randoms] + [None] * bool(book))
+    rows.append(["random policy"] + [None if r is None else f"{r['success']:.2f}" for r in randoms] + [None])
+    if not book:  # no 6D column without a Table 1 ledger
+        rows = [row[:-1] for row in rows]
     header = ["agent", "`PoseAlignCubePlanar-v0`: success, 200 episodes (seeds)",
               "`PoseAlignPlanar-v0`: train / unseen instance / unseen category, 96 episodes each (seeds)"]
     note = ("Final models after 50k env steps with `--preset cpu`, seeds pooled (95 % Wilson interval on the cube), on "
