@@ -628,13 +628,14 @@ policy's (the paper's Table 1 does not say which it used), the stochastic one, a
 Fig. 2 executes it, is reported beside it."""
 
 
-def evaluate_final_models(a, jobs, kept: dict, protocol: dict, protocol_path: Path, work: Path, here: str,
-                          again: bool = False) -> dict:
-    """{(agent, seed, precision): ledger record} of the requested runs found in their folders: a
-    finished one with its final model's evaluation on the protocol (``EvalJob`` through the
-    launcher, or the ledger's when the same model was evaluated on the same protocol, unless
-    ``again``: then evaluated anew and compared with it); a running one with its series only, unless
-    the ledger holds a finished result of it (a restart does not erase it)."""
+def plan_evaluations(jobs, kept: dict, protocol: dict, protocol_path: Path, work: Path, here: str,
+                     again: bool = False) -> tuple[dict, list[tuple]]:
+    """(rows, evals) of the requested runs found in their folders. rows: {(agent, seed, precision):
+    ledger record}, a finished run's with its final model's evaluations where the ledger holds them
+    (the same model on the same protocol, reused unless ``again``), a running one's with its series
+    only, unless the ledger holds a finished result of it (a restart does not erase it). evals:
+    [(key, ledger slot, ``EvalJob``, the ledger's episodes of it or None)], the evaluations to run.
+    Reads, writes nothing: the dry run prints this plan, ``evaluate_final_models`` carries it out."""
     sha = digest(protocol)
     rows, evals = {}, []
     for job in jobs:
@@ -661,6 +662,15 @@ def evaluate_final_models(a, jobs, kept: dict, protocol: dict, protocol_path: Pa
             out = work / f"eval_{job.agent}_{job.seed}_{mode}_{record['model_sha256']}.json"
             log = work / f"eval_{job.agent}_{job.seed}_{mode}.log"
             evals.append((key, slot, EvalJob(job.agent, job.seed, model, protocol_path, out, log, mode=mode), recorded))
+    return rows, evals
+
+
+def evaluate_final_models(a, jobs, kept: dict, protocol: dict, protocol_path: Path, work: Path, here: str,
+                          again: bool = False) -> dict:
+    """{(agent, seed, precision): ledger record} of the requested runs found in their folders
+    (``plan_evaluations``), with the evaluations it plans run through the launcher; an episode
+    evaluated again is compared with the ledger's (``compare_episodes``)."""
+    rows, evals = plan_evaluations(jobs, kept, protocol, protocol_path, work, here, again)
     status = launchers.launch_from(a, [e for _, _, e, _ in evals], poll_s=1.0) if evals else {}
     for key, slot, job, recorded in evals:
         if status.get(job.name) != 0 or not job.out.is_file():
@@ -828,19 +838,22 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"    its command when it is started again: $ {' '.join(job.base_command())}"
                       + (f" --resume {job.folder() / 'checkpoint.pt'}" if job.folder() else ""))  # fmt: skip
         print("evaluations:")
+        planned, evals = plan_evaluations(jobs, {run_key(r): r for r in book["runs"]}, protocol, protocol_path,
+                                          work, learning.machine(), again="learned" in a.reevaluate)  # fmt: skip
         for job in jobs:
-            run = job.folder()
-            if not job.finished():
+            key = next((k for k in planned if k[:2] == (job.agent, job.seed)), None)
+            if key is None and job.finished():
+                print(f"  {job.agent} seed {job.seed}: its folder holds no readable record, not evaluated")
+            elif key is None or not planned[key]["finished"]:
                 print(f"  {job.agent} seed {job.seed}: after its run finishes")
-                continue
-            model = run / f"{job.agent}.cleanrl_model"
-            out = work / f"eval_{job.agent}_{job.seed}_{file_digest(model)}.json"
-            print(f"  $ {' '.join(EvalJob(job.agent, job.seed, model, protocol_path, out, work).command())}")
+        for _, _, job, recorded in evals:
+            print(f"  {job.name}: $ {' '.join(job.command())}" + ("  (again: compared with the ledger's)" if recorded else ""))
         for kind, (config, wanted) in ref_plan.items():
-            cached = cached_episodes(refs.get(kind), config)
+            cached = {} if kind in a.reevaluate else cached_episodes(refs.get(kind), config)
             todo = sum((s, n, sd) not in cached for s, rows in wanted.items() for n, sd in rows)
             total = sum(len(v) for v in wanted.values())
-            print(f"{REFERENCE_NAMES[kind]}: {total} episodes, {total - todo} cached in the ledger, {todo} to run")
+            print(f"{REFERENCE_NAMES[kind]}: {total} episodes, {total - todo} cached in the ledger, {todo} to run"
+                  + (" (again: compared with the ledger's)" if kind in a.reevaluate and refs.get(kind) else ""))
         print("dry run: nothing launched, nothing written")
         return
 

@@ -84,6 +84,15 @@ def _fake_runs(tmp_path: Path) -> Path:
     return runs
 
 
+def _readable(run: Path) -> None:
+    """Give a fake run folder the event file an agent writes (hyperparameters table, one evaluation)."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    with SummaryWriter(str(run)) as writer:
+        writer.add_text("hyperparameters", "|param|value|\n|-|-|\n|seed|1|\n|bf16|False|\n|torch_threads|1|")
+        writer.add_scalar("eval/train_success_rate", 0.5, 50000)
+
+
 def test_the_cpu_budget_runs_are_learning_pys_and_continue_them(tmp_path):
     """table1 --budget cpu builds exactly the jobs of `learning.py --agents hacman hysac --seeds 1
     --env-id PoseAlign6D-v0 --jobs 2 --checkpoint-every 2500` (preset cpu): the same run folders,
@@ -104,6 +113,7 @@ def test_the_cpu_budget_runs_are_learning_pys_and_continue_them(tmp_path):
 
 def test_the_dry_run_prints_the_commands_and_writes_nothing(tmp_path):
     runs = _fake_runs(tmp_path)
+    _readable(runs / "PoseAlign6D-v0__hysac__1__90")
     before = sorted(p for p in tmp_path.rglob("*"))
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
@@ -116,6 +126,49 @@ def test_the_dry_run_prints_the_commands_and_writes_nothing(tmp_path):
     assert "scripted planar pusher: 600 episodes, 0 cached in the ledger, 600 to run" in text
     assert "nothing launched, nothing written" in text
     assert sorted(p for p in tmp_path.rglob("*")) == before
+
+
+def test_the_dry_run_plans_what_the_run_would_do_with_the_ledger(tmp_path):
+    """The dry run's evaluations are the real run's plan (``plan_evaluations``): an evaluation that the
+    ledger holds for this model and protocol is reused, the others listed, and --reevaluate lists
+    every one again, marked as compared with the ledger's."""
+    runs = _fake_runs(tmp_path)
+    argv = ["--budget", "cpu", "--agents", "hacman", "hysac", "--seeds", "1", "--runs-dir", str(runs),
+            "--ledger-dir", str(tmp_path / "ledger"), "--episodes", "2", "--planner-episodes", "0"]  # fmt: skip
+
+    def dry(*more):
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out):
+            table1.main([*argv, *more, "--dry-run"])
+        return out.getvalue()
+
+    assert "hysac seed 1: its folder holds no readable record, not evaluated" in dry()
+    _readable(runs / "PoseAlign6D-v0__hysac__1__90")
+    text = dry()
+    assert "hacman seed 1: after its run finishes" in text
+    for mode in ("deterministic", "stochastic"):
+        assert f"--eval-mode {mode}" in text and f"eval_hysac_1_{mode}_" in text
+    protocol = table1.protocol_episodes({s: learning_names(s) for s in table1.SPLITS}, 2)
+    splits = {s: {"objects": [r[0] for r in rows], "seeds": [r[1] for r in rows], "success": [0.0] * len(rows),
+                  "distance": [0.1] * len(rows)} for s, rows in protocol.items()}  # fmt: skip
+    record = {"agent": "hysac", "seed": 1, "precision": "fp32", "finished": True, "splits": splits,
+              "model_sha256": table1.file_digest(runs / "PoseAlign6D-v0__hysac__1__90" / "hysac.cleanrl_model"),
+              "protocol_sha256": table1.digest(protocol)}  # fmt: skip
+    (tmp_path / "ledger").mkdir()
+    (tmp_path / "ledger" / "table1_cpu.json").write_text(json.dumps({"env_id": table1.ENV_ID, "runs": [record]}))
+    text = dry()
+    assert "hysac seed 1: the deterministic evaluation of this model on this protocol is in the ledger, reused" in text
+    assert "--eval-mode deterministic" not in text and "--eval-mode stochastic" in text
+    text = dry("--reevaluate", "learned", "scripted_pusher")
+    assert "--eval-mode deterministic" in text and "reused" not in text
+    assert "(again: compared with the ledger's)" in text.split("--eval-mode deterministic")[1].splitlines()[0]
+    assert "scripted planar pusher: 6 episodes, 0 cached in the ledger, 6 to run" in text
+
+
+def learning_names(split: str) -> list[str]:
+    from nonprehensile_gym.objects import load_object_set
+
+    return load_object_set(table1.object_set_of([])).names(split)
 
 
 def test_bad_arguments_are_named_with_their_allowed_values(tmp_path, capsys):
