@@ -22,7 +22,9 @@ The protocol, step by step:
    --save-model --eval-episodes 32 <flags after -->``, into ``--runs-dir``
    (``runs/PoseAlign6D-v0__<agent>__<seed>__<time>``, the newest folder of the seed). A run whose
    final model exists is skipped, a killed one resumes from its checkpoint, one alive in another
-   process is left to it. ``--budget cpu`` is exactly ``learning.py --env-id PoseAlign6D-v0
+   process is left to it. A run that the ledger holds finished and evaluated, whose folder is not
+   in ``--runs-dir`` (another machine's), is not trained again: remove its ledger record to train
+   it anew. ``--budget cpu`` is exactly ``learning.py --env-id PoseAlign6D-v0
    --checkpoint-every 2500`` (preset cpu), so either command continues the other's runs.
 2. The episodes. One protocol for every row: ``--episodes`` (200) per split of unseen_category,
    unseen_instance and train; episode i of a split is its object k = i mod (objects in the split)
@@ -665,6 +667,14 @@ def plan_evaluations(jobs, kept: dict, protocol: dict, protocol_path: Path, work
     return rows, evals
 
 
+def ledger_only(jobs: list, book: dict) -> list:
+    """The jobs not to train: runs without a folder in ``--runs-dir`` whose (agent, seed) the ledger
+    holds finished and evaluated (a result made elsewhere, that training anew would replace with
+    another run of the same seed)."""
+    done = {(r["agent"], r["seed"]) for r in book["runs"] if r.get("splits")}
+    return [job for job in jobs if job.folder() is None and (job.agent, job.seed) in done]
+
+
 def evaluate_final_models(a, jobs, kept: dict, protocol: dict, protocol_path: Path, work: Path, here: str,
                           again: bool = False) -> dict:
     """{(agent, seed, precision): ledger record} of the requested runs found in their folders
@@ -812,6 +822,8 @@ def main(argv: list[str] | None = None) -> None:
     protocol_path = work / f"protocol_{episodes}.json"
     jobs = training_jobs(a.budget, a.agents, a.seeds, extra, runs_dir)
     book = read_ledger(ledger, ENV_ID)
+    elsewhere = ledger_only(jobs, book)
+    to_train = [job for job in jobs if job not in elsewhere]
     planner = OracleSearchPolicy(**budget.planner)  # the planner's arguments as it resolves them (k_max)
     planner_config = {k: getattr(planner, k) for k in ("k", "k_max", "gap_share", "beam", "k2", "tilt_weight", "mix",
                                                        "overshoot")}
@@ -832,6 +844,9 @@ def main(argv: list[str] | None = None) -> None:
     if a.dry_run:
         print("\ntraining (launcher %s):" % a.launcher)
         for job in jobs:
+            if job in elsewhere:
+                print(f"  {job.name}: {LEDGER_ONLY_NOTE}")
+                continue
             cmd = job.command()
             print(f"  {job.name}: " + ("$ " + " ".join(cmd) if cmd else job.skip_note()))
             if cmd is None and not job.finished():
@@ -842,7 +857,9 @@ def main(argv: list[str] | None = None) -> None:
                                           work, learning.machine(), again="learned" in a.reevaluate)  # fmt: skip
         for job in jobs:
             key = next((k for k in planned if k[:2] == (job.agent, job.seed)), None)
-            if key is None and job.finished():
+            if job in elsewhere:
+                print(f"  {job.agent} seed {job.seed}: the ledger's evaluations (its model is not here)")
+            elif key is None and job.finished():
                 print(f"  {job.agent} seed {job.seed}: its folder holds no readable record, not evaluated")
             elif key is None or not planned[key]["finished"]:
                 print(f"  {job.agent} seed {job.seed}: after its run finishes")
@@ -869,7 +886,9 @@ def main(argv: list[str] | None = None) -> None:
     kept = {run_key(r): r for r in book["runs"]}
     with launchers.session(a):  # one Ray (with --launcher ray) for the training and the evaluations
         # training (finished runs skipped, killed ones resumed)
-        trained = {} if a.no_train else launchers.launch_from(a, jobs, poll_s=2.0 if a.budget == "smoke" else 5.0)
+        for job in elsewhere:
+            print(f"{job.name}: {LEDGER_ONLY_NOTE}", flush=True)
+        trained = {} if a.no_train else launchers.launch_from(a, to_train, poll_s=2.0 if a.budget == "smoke" else 5.0)
         # the final models on the protocol
         rows = evaluate_final_models(a, jobs, kept, protocol, protocol_path, work, here,
                                      again="learned" in a.reevaluate)
@@ -907,6 +926,9 @@ def main(argv: list[str] | None = None) -> None:
     if failed:  # the table holds the others; a rerun continues the failed runs from their checkpoints
         raise SystemExit(f"failed: {', '.join(failed)} (logs in {runs_dir} and {work})")
 
+
+LEDGER_ONLY_NOTE = ("finished and evaluated in the ledger, its run folder is not here: not trained again (remove "
+                    "its ledger record to train it anew)")  # fmt: skip
 
 PROTOCOL_RULE = ("episode i of a split: object k = i mod (objects), repeat r = i div (objects), reset seed "
                  "SeedSequence([split index (train 0, unseen_instance 1, unseen_category 2), k, r]).generate_state(1)[0]")  # fmt: skip

@@ -154,9 +154,14 @@ def test_the_dry_run_plans_what_the_run_would_do_with_the_ledger(tmp_path):
     record = {"agent": "hysac", "seed": 1, "precision": "fp32", "finished": True, "splits": splits,
               "model_sha256": table1.file_digest(runs / "PoseAlign6D-v0__hysac__1__90" / "hysac.cleanrl_model"),
               "protocol_sha256": table1.digest(protocol)}  # fmt: skip
+    elsewhere = {**record, "agent": "hacman", "seed": 2, "model_sha256": "0" * 12}  # trained on another machine
     (tmp_path / "ledger").mkdir()
-    (tmp_path / "ledger" / "table1_cpu.json").write_text(json.dumps({"env_id": table1.ENV_ID, "runs": [record]}))
-    text = dry()
+    (tmp_path / "ledger" / "table1_cpu.json").write_text(
+        json.dumps({"env_id": table1.ENV_ID, "runs": [record, elsewhere]}))
+    text = dry("--seeds", "1", "2")
+    assert f"PoseAlign6D-v0 hacman seed 2: {table1.LEDGER_ONLY_NOTE}" in text  # its seed is not trained again
+    assert "hacman seed 2: the ledger's evaluations (its model is not here)" in text
+    assert f"PoseAlign6D-v0 hysac seed 2: $ {sys.executable} {ROOT}/agents/hysac.py" in text
     assert "hysac seed 1: the deterministic evaluation of this model on this protocol is in the ledger, reused" in text
     assert "--eval-mode deterministic" not in text and "--eval-mode stochastic" in text
     text = dry("--reevaluate", "learned", "scripted_pusher")
