@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import read_ledger  # the ledgers' one reader
+from benchmarks.common import HYBRID_AGENTS, read_ledger  # the ledgers' one reader
 
 SCRIPTED = {"PoseAlignCubePlanar-v0": 0.81, "PoseAlignPlanar-v0": 0.47, "PoseAlign6D-v0": 0.12}  # README, package 0.2.0
 """The scripted pusher's success on each task's train objects (README, benchmarks/scripted_baseline.py
@@ -101,6 +101,16 @@ def mean_band(runs: list[tuple[np.ndarray, np.ndarray]], points: int = 100):
     return grid, mean, lo, hi
 
 
+AGENT_SCRIPTS = {p.stem for p in (Path(__file__).resolve().parents[1] / "agents").glob("*.py")} - {"__init__"}
+
+
+def colour(name: str) -> str:
+    """An agent's line colour, the same in every plot (its place in ``HYBRID_AGENTS``, then the
+    other agents after them in name order, in matplotlib's default cycle)."""
+    order = list(HYBRID_AGENTS) + sorted(AGENT_SCRIPTS - set(HYBRID_AGENTS))
+    return f"C{order.index(name) % 10}" if name in order else "C9"
+
+
 def main():
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -131,8 +141,8 @@ def main():
         grid, mean, lo, hi = mean_band(runs)
         full = int(sum(st[-1] >= grid[-1] - 1e-9 for st, _ in runs))  # seeds that reach the right end
         partial = f", {full} to {grid[-1] / 1000:.0f}k" if full < len(runs) else ""
-        ax.plot(grid, mean, label=f"{name} ({len(runs)} seed{'s' * (len(runs) > 1)}{partial})")
-        ax.fill_between(grid, lo, hi, alpha=0.2)
+        ax.plot(grid, mean, color=colour(name), label=f"{name} ({len(runs)} seed{'s' * (len(runs) > 1)}{partial})")
+        ax.fill_between(grid, lo, hi, color=colour(name), alpha=0.2)
         # the band's right end, over the seeds that reach it; benchmarks/learning.py's per-agent
         # block gives the final success over the finished seeds (the same once all have finished)
         print(

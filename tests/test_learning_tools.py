@@ -382,3 +382,10 @@ def test_machine_names_the_cpu_kind_and_cores():
         first = cpuinfo.read_text().split("\n\n")[0]
         rows = {k.strip(): v.strip() for k, _, v in (line.partition(":") for line in first.splitlines())}
         assert here == f"{rows['model name']} (family {rows['cpu family']}, model {rows['model']}) x {os.cpu_count()}"
+
+
+def test_an_agent_has_one_colour_in_every_plot():
+    """The curves' colours follow the agent, not the order of the agents a plot happens to hold."""
+    assert plot_curves.colour("hacman") == "C0" and plot_curves.colour("con_hysac") == "C3"
+    every = [plot_curves.colour(n) for n in sorted(plot_curves.AGENT_SCRIPTS)]
+    assert len(set(every)) == len(every) and "diff_hysac" in plot_curves.AGENT_SCRIPTS
