@@ -369,7 +369,7 @@ def summarise_row(label: str, method: str, kind: str, splits: list[dict], episod
     row = {"label": label, "method": method, "kind": kind, "seeds": seeds, "splits": {}, "face": {},
            "categories": {}}  # fmt: skip
     failures, invalid, pokes, diverged = [], 0, 0, 0
-    near = need = on_face = 0
+    near = need = on_face = face_known = 0
     for split in COLUMNS:
         parts = [s[split] for s in splits if split in s]
         if not parts:
@@ -395,19 +395,20 @@ def summarise_row(label: str, method: str, kind: str, splits: list[dict], episod
                 failures.append(d)
                 near += d < 2 * SUCCESS_DISTANCE
                 on_face += tilt is not None and tilt <= np.degrees(GOAL_FACE_CHANGE_ANGLE)
+                face_known += tilt is not None
             need += not ok and info[key][1]
         if all("invalid_pokes" in p for p in parts):
             invalid += sum(x for p in parts for x in p["invalid_pokes"])
             pokes += sum(x for p in parts for x in p["pokes"])
     recorded = all("invalid_pokes" in s[split] for s in splits for split in s)
     errors_recorded = all(e is not None for s in splits for split in s for e in s[split].get("physics_error") or [None])
-    tilts_recorded = all(t is not None for s in splits for split in s for t in s[split].get("final_tilt_deg") or [None])
     q = np.percentile(failures, [25, 50, 75]) if failures else [None] * 3
     row["failures"] = {"n": len(failures) + diverged, "p25_cm": _cm(q[0]), "median_cm": _cm(q[1]),
                        "p75_cm": _cm(q[2]), "near_miss": int(near), "needs_face_change": int(need),
                        "invalid_poke_share": round(invalid / pokes, 4) if recorded and pokes else None,
                        "diverged": diverged if errors_recorded else None,
-                       "on_goal_face": int(on_face) if tilts_recorded else None}  # fmt: skip
+                       "on_goal_face": int(on_face) if face_known else None,
+                       "face_recorded": int(face_known)}  # fmt: skip
     return row
 
 
@@ -540,7 +541,8 @@ def markdown(book: dict, level: str = "###") -> list[str]:
             "the share of all the row's pokes that were invalid (the pre-contact pose in collision or out of "
             "reach: the env ran no motion), and the episodes that a diverged simulation ended (the env's "
             "`physics_error`: a failure of the physics, not of the policy; left out of the distances). 'not "
-            "recorded' where the row's records lack the count.", ""]  # fmt: skip
+            "recorded' where the row's records lack the count; 'k of m': of the m failures whose seeds' records "
+            "hold their final face.", ""]  # fmt: skip
     body = []
     for r in rows:
         f = r["failures"]
@@ -548,6 +550,8 @@ def markdown(book: dict, level: str = "###") -> list[str]:
         share = "not recorded" if f["invalid_poke_share"] is None else f"{f['invalid_poke_share']:.2f}"
         diverged = "not recorded" if f.get("diverged") is None else f["diverged"]
         on_face = "not recorded" if f.get("on_goal_face") is None else f["on_goal_face"]
+        if f.get("on_goal_face") is not None and f.get("face_recorded", f["n"]) < f["n"] - (f.get("diverged") or 0):
+            on_face = f"{on_face} of {f['face_recorded']}"  # a seed's older records lack the final face
         body.append([r["label"], f["n"], dist, f["near_miss"], f["needs_face_change"], on_face, share, diverged])
     out += _table(["method", "failures", "final distance (cm)", "near misses", "needed a face change",
                    "ended on the goal's face", "invalid pokes", "diverged"], body) + [""]  # fmt: skip

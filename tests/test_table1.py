@@ -247,6 +247,13 @@ def test_the_summary_pools_seeds_and_splits_face_changes_categories_and_failures
     # left on the goal's face (final tilt <= 45 deg): seed 1's 30 deg and seed 2's 3 deg, not 90 or 120 deg
     assert f["on_goal_face"] == 2 and pusher["failures"]["on_goal_face"] is None  # the pusher's lack the field
     assert f["median_cm"] == round(100 * float(np.median([0.05, 0.3, 0.1, 0.2])), 2)
+    book = _book()  # seed 2 from before the final face was recorded: seed 1's failures only (30, 90 deg)
+    for split in book["runs"][1]["splits"].values():
+        del split["final_tilt_deg"]
+    book["summary"] = table1.summarise(book)
+    f2 = book["summary"]["rows"][0]["failures"]
+    assert (f2["on_goal_face"], f2["face_recorded"], f2["n"]) == (1, 2, 4)
+    assert "| HACMan | 4 | 15.0 [8.8, 22.5] | 1 | 4 | 1 of 2 |" in "\n".join(table1.markdown(book))
     assert hacman["per_seed"]["2"]["train"]["k"] == 2 and hacman["paper"] == table1.PAPER["rows"]["hacman"]
     assert pusher["failures"]["invalid_poke_share"] == round(8 / 45, 4)
 
