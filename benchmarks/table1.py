@@ -408,7 +408,7 @@ def summarise_row(label: str, method: str, kind: str, splits: list[dict], episod
                        "invalid_poke_share": round(invalid / pokes, 4) if recorded and pokes else None,
                        "diverged": diverged if errors_recorded else None,
                        "on_goal_face": int(on_face) if face_known else None,
-                       "face_recorded": int(face_known)}  # fmt: skip
+                       "on_goal_face_of": int(face_known) if 0 < face_known < len(failures) else None}  # fmt: skip
     return row
 
 
@@ -550,8 +550,8 @@ def markdown(book: dict, level: str = "###") -> list[str]:
         share = "not recorded" if f["invalid_poke_share"] is None else f"{f['invalid_poke_share']:.2f}"
         diverged = "not recorded" if f.get("diverged") is None else f["diverged"]
         on_face = "not recorded" if f.get("on_goal_face") is None else f["on_goal_face"]
-        if f.get("on_goal_face") is not None and f.get("face_recorded", f["n"]) < f["n"] - (f.get("diverged") or 0):
-            on_face = f"{on_face} of {f['face_recorded']}"  # a seed's older records lack the final face
+        if f.get("on_goal_face_of") is not None:  # a seed's older records lack the final face
+            on_face = f"{on_face} of {f['on_goal_face_of']}"
         body.append([r["label"], f["n"], dist, f["near_miss"], f["needs_face_change"], on_face, share, diverged])
     out += _table(["method", "failures", "final distance (cm)", "near misses", "needed a face change",
                    "ended on the goal's face", "invalid pokes", "diverged"], body) + [""]  # fmt: skip
@@ -826,6 +826,8 @@ def main(argv: list[str] | None = None) -> None:
     protocol_path = work / f"protocol_{episodes}.json"
     jobs = training_jobs(a.budget, a.agents, a.seeds, extra, runs_dir)
     book = read_ledger(ledger, ENV_ID)
+    kept = {run_key(r): r for r in book["runs"]}
+    here = learning.machine()
     elsewhere = ledger_only(jobs, book)
     to_train = [job for job in jobs if job not in elsewhere]
     planner = OracleSearchPolicy(**budget.planner)  # the planner's arguments as it resolves them (k_max)
@@ -857,8 +859,8 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"    its command when it is started again: $ {' '.join(job.base_command())}"
                       + (f" --resume {job.folder() / 'checkpoint.pt'}" if job.folder() else ""))  # fmt: skip
         print("evaluations:")
-        planned, evals = plan_evaluations(jobs, {run_key(r): r for r in book["runs"]}, protocol, protocol_path,
-                                          work, learning.machine(), again="learned" in a.reevaluate)  # fmt: skip
+        planned, evals = plan_evaluations(jobs, kept, protocol, protocol_path, work, here,
+                                          again="learned" in a.reevaluate)
         for job in jobs:
             key = next((k for k in planned if k[:2] == (job.agent, job.seed)), None)
             if job in elsewhere:
@@ -886,8 +888,6 @@ def main(argv: list[str] | None = None) -> None:
     elif json.loads(protocol_path.read_text())["episodes"] != protocol:
         raise SystemExit(f"{protocol_path}: holds other episodes than this protocol's; remove it")
 
-    here = learning.machine()
-    kept = {run_key(r): r for r in book["runs"]}
     with launchers.session(a):  # one Ray (with --launcher ray) for the training and the evaluations
         # training (finished runs skipped, killed ones resumed)
         for job in elsewhere:

@@ -102,13 +102,14 @@ def mean_band(runs: list[tuple[np.ndarray, np.ndarray]], points: int = 100):
 
 
 AGENT_SCRIPTS = {p.stem for p in (Path(__file__).resolve().parents[1] / "agents").glob("*.py")} - {"__init__"}
+COLOUR_ORDER = (*HYBRID_AGENTS, *sorted(AGENT_SCRIPTS - set(HYBRID_AGENTS)))
+"""The agents in colour order: ``HYBRID_AGENTS``, then the other agents in name order."""
 
 
 def colour(name: str) -> str:
-    """An agent's line colour, the same in every plot (its place in ``HYBRID_AGENTS``, then the
-    other agents after them in name order, in matplotlib's default cycle)."""
-    order = list(HYBRID_AGENTS) + sorted(AGENT_SCRIPTS - set(HYBRID_AGENTS))
-    return f"C{order.index(name) % 10}" if name in order else "C9"
+    """An agent's line colour, the same in every plot: its place in ``COLOUR_ORDER`` in matplotlib's
+    default cycle (C9 for a name that is no agent's)."""
+    return f"C{COLOUR_ORDER.index(name) % 10}" if name in COLOUR_ORDER else "C9"
 
 
 def main():

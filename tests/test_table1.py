@@ -252,7 +252,7 @@ def test_the_summary_pools_seeds_and_splits_face_changes_categories_and_failures
         del split["final_tilt_deg"]
     book["summary"] = table1.summarise(book)
     f2 = book["summary"]["rows"][0]["failures"]
-    assert (f2["on_goal_face"], f2["face_recorded"], f2["n"]) == (1, 2, 4)
+    assert (f2["on_goal_face"], f2["on_goal_face_of"], f2["n"]) == (1, 2, 4) and f["on_goal_face_of"] is None
     assert "| HACMan | 4 | 15.0 [8.8, 22.5] | 1 | 4 | 1 of 2 |" in "\n".join(table1.markdown(book))
     assert hacman["per_seed"]["2"]["train"]["k"] == 2 and hacman["paper"] == table1.PAPER["rows"]["hacman"]
     assert pusher["failures"]["invalid_poke_share"] == round(8 / 45, 4)
