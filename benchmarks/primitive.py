@@ -88,14 +88,15 @@ class _Monitor:
 
     def sample(self):
         ph = self.physics
-        finger, floor = ph.contact_penetrations()
-        touching = ph.fingers_touch_object()
+        finger, floor, touching = ph.contact_summary()
         speed = ph.object_speed()
         phase = self.hook.phase
-        for key, value in (("finger_depth", finger), ("floor_depth", floor), ("speed", speed)):
-            if value > getattr(self, key):
-                setattr(self, key, value)
-                self.worst_phase[key] = phase
+        if finger > self.finger_depth:
+            self.finger_depth, self.worst_phase["finger_depth"] = finger, phase
+        if floor > self.floor_depth:
+            self.floor_depth, self.worst_phase["floor_depth"] = floor, phase
+        if speed > self.speed:
+            self.speed, self.worst_phase["speed"] = speed, phase
         if touching and phase in ("approach", "push"):
             self.touched = True
         if phase == "retreat" and self.retreat_start_height is None:

@@ -11,7 +11,7 @@ import numpy as np
 from dm_control import mjcf
 
 from nonprehensile_gym.constants import CONDIM, FRICTION, TIMESTEP
-from nonprehensile_gym.contact import CONE, NOSLIP_ITERATIONS, SOLIMP, SOLREF
+from nonprehensile_gym.contact import CONE, INTEGRATOR, NOSLIP_ITERATIONS, SOLIMP, SOLREF
 
 BIN_CENTER = np.array([0.5, 0.0, 0.065])
 """Centre of the top of the bin floor, world frame, m."""
@@ -65,6 +65,7 @@ def bin_arena(friction=FRICTION) -> mjcf.RootElement:
     root.option.timestep = TIMESTEP
     root.option.cone = CONE
     root.option.noslip_iterations = NOSLIP_ITERATIONS
+    root.option.integrator = INTEGRATOR
     root.compiler.angle = "radian"
     root.visual.headlight.ambient = (0.35, 0.35, 0.35)
     root.visual.map.znear = 0.01

@@ -33,6 +33,18 @@ import math
 
 from nonprehensile_gym.constants import TIMESTEP
 
+INTEGRATOR = "implicit"
+"""MuJoCo integrator. Its default, semi-implicit Euler, integrates the gyroscopic force
+omega x (I omega) explicitly, which is unstable once a body spins fast about an axis of
+small inertia: the thin objects (the marker's axial inertia is 1/24 of its transverse one)
+roll at hundreds of rad/s after a squirting push, and explicit Euler then amplifies the
+tumble every step (measured: a free marker at 300 rad/s about its axis with a 5 rad/s tumble
+gains 4,860 times its energy in 0.1 s and raises mjWARN_BADQACC; under ``implicit`` it keeps
+it within 1 %). ``implicit`` differentiates the Coriolis and centrifugal forces, and the
+actuators' damping, into the velocity update, which removes the cause; docs/design.md,
+"No divergence", has the before and after. A resting pose is the same under every
+integrator, so the stable poses (dropped under Euler) stay valid goals."""
+
 CONE = "elliptic"
 """MuJoCo friction cone. HACMan used the default pyramidal cone. Measured here, the
 pyramidal cone with a high finger friction lets the finger sink centimetres into a

@@ -236,6 +236,21 @@ class PoseAlignPhysics(dm_mujoco.Physics):
         return (max(0.0, float(finger.max())) if len(finger) else 0.0,
                 max(0.0, float(floor.max())) if len(floor) else 0.0)  # fmt: skip
 
+    def contact_summary(self) -> tuple[float, float, bool]:
+        """``contact_penetrations()`` and ``fingers_touch_object()`` in one pass over the
+        contacts (a monitor reads them every physics step): (finger-object depth m,
+        object-bin depth m, whether a finger touches the object)."""
+        d = self.raw_data
+        n = d.ncon
+        if n == 0:
+            return 0.0, 0.0, False
+        pair = self._contact_kinds[d.contact.geom1[:n]] * self._contact_kinds[d.contact.geom2[:n]]
+        depth = -d.contact.dist[:n]
+        finger, floor = pair == _FINGER * _OBJECT_PART, pair == _OBJECT_PART * _BIN_PLANE
+        touching = bool(finger.any())
+        return (max(0.0, float(depth[finger].max())) if touching else 0.0,
+                max(0.0, float(depth[floor].max())) if floor.any() else 0.0, touching)  # fmt: skip
+
     def fingers_touch_object(self) -> bool:
         """Whether a finger touches the object (after the last forward or step)."""
         return bool(np.any(self._contact_pairs() == _FINGER * _OBJECT_PART))

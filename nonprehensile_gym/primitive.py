@@ -70,7 +70,8 @@ class PokeParams:
     push_distance: float = 0.03  # m per push per unit of motion
     pushes: int = 3
     approach_time: float = 0.25  # s per approach move
-    max_lead: float = MAX_LEAD  # m the setpoint may lead the TCP (full force, no lunge)
+    max_lead: float = MAX_LEAD  # m the setpoint may lead the TCP in the approach (full force, no lunge)
+    push_lead: float = MAX_LEAD  # m the setpoint may lead the TCP in the pushes
     push_time: float = 0.5  # s per push
     retreat_step: float = 0.005  # m per back-off step while the fingers still touch something
     retreat_step_time: float = 0.025  # s per back-off step (0.2 m/s)
@@ -82,7 +83,7 @@ class PokeParams:
     rest_hold_time: float = 0.1  # s below both thresholds
 
     def __post_init__(self):
-        for name in ("precontact_offset", "approach_offset", "approach_time", "max_lead", "push_time",
+        for name in ("precontact_offset", "approach_offset", "approach_time", "max_lead", "push_lead", "push_time",
                      "retreat_step", "retreat_step_time", "retreat_distance", "carry_guard", "max_settle_time",
                      "rest_linear_speed", "rest_angular_speed", "rest_hold_time"):  # fmt: skip
             value = getattr(self, name)
@@ -282,7 +283,7 @@ def poke(physics: PoseAlignPhysics, point: np.ndarray, normal: np.ndarray, motio
         phase("push")
         for _ in range(params.pushes):
             target = physics.tcp_position() + params.push_distance * motion
-            runner.move(target, params.push_time, params.max_lead)
+            runner.move(target, params.push_time, params.push_lead)
         phase("retreat")
         freed = _retreat(runner, params, _retreat_directions(physics, normal, motion, contact_quat))
         runner.check()

@@ -124,6 +124,12 @@ def hours(seconds: float | None) -> str | None:
     return None if seconds is None else f"{seconds / 3600:.2f} h"
 
 
+def package_versions(books: dict, stems: set[str]) -> str:
+    """"package 0.2.0" (or "packages 0.2.0, 0.3.0"): the physics versions of these ledgers."""
+    versions = sorted({books[s]["package_version"] for s in stems})
+    return f"package{'s' if len(versions) > 1 else ''} {', '.join(versions)}"
+
+
 def learning_section(books: dict, env_id: str) -> list[str]:
     runs = learning_runs(books, env_id)
     if not runs:
@@ -138,6 +144,7 @@ def learning_section(books: dict, env_id: str) -> list[str]:
         f"{max(r.get('env_steps') or 0 for r in runs) // 1000}k env steps, deterministic evaluation every 5k steps "
         f"({'32 episodes per split' if planar else '20 episodes'}). Machines: {machines_line(runs)}. "
         "Precision and torch threads per run (a run in another precision or at another thread count is another run). "
+        f"Physics: {package_versions(books, {r['ledger'] for r in runs})}. "
         f"Ledgers: {', '.join(sorted({'`' + r['ledger'] + '.json`' for r in runs}))}.",
         "",
     ]
@@ -258,6 +265,7 @@ def final_section(books: dict, env_id: str) -> list[str]:
     out = [f"### Final models: `{env_id}`", "",
            "Each finished run's final model, deterministic, on reset seeds from 100000 on (`python benchmarks/final_eval.py "
            f"--env-id {env_id} --episodes N`); success with its Wilson 95 % interval. Machines: {machines_line(runs)}. "
+           f"Physics: {package_versions(books, {r['ledger'] for r in runs})}. "
            f"Ledgers: {', '.join(sorted({'`' + r['ledger'] + '.json`' for r in runs}))}.", ""]  # fmt: skip
     header = ["agent", "seed", "precision", "machine", "episodes"] + [s.replace("_", " ") for s in splits]
     header += ["final distance (train)"]
@@ -384,7 +392,7 @@ def generic_section(stem: str, book: dict) -> list[str]:
     out = [f"### {book['title']}", "",
            f"`{book['command']}`", "",
            f"Budget: {book['budget']}. Machine: {book['machine']}. Precision: {book['precision']}. "
-           f"Ledger: `{stem}.json`.", ""]  # fmt: skip
+           f"Physics: package {book['package_version']}. Ledger: `{stem}.json`.", ""]  # fmt: skip
     if book.get("notes"):
         out += [book["notes"], ""]
     columns = book["columns"]

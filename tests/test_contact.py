@@ -174,3 +174,44 @@ def test_bad_poke_params_raise_value_errors():
     for bad in ({"retreat_step": 0.0}, {"carry_guard": -0.01}, {"max_lead": float("nan")}, {"pushes": -1}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             PokeParams(**bad)
+
+
+def test_a_blocked_push_does_not_lunge_when_the_object_gives_way(procedural44):
+    """The finger presses down on the heaviest object's top, blocked at the force bound;
+    the object then vanishes (moved out of reach, as if it had given way at once). The
+    setpoint never leads the fingertip by more than the push lead, so the freed finger is
+    no faster than the force bound can make it over that lead (plus the ramp's speed): it
+    catches up with its ramp instead of shooting the centimetres the ramp ran ahead."""
+    from nonprehensile_gym.gripper import HAND_MASS
+    from nonprehensile_gym.primitive import _Runner
+
+    name, scale = _extreme_objects(procedural44)[1]
+    task = _scene(name, scale)
+    physics = task.physics
+    params = PokeParams()
+    points = _world_points(task)
+    centre = physics.object_position()
+    top = points[np.linalg.norm(points[:, :2] - centre[:2], axis=1) < 0.01, 2].max()
+    start = np.array([centre[0], centre[1], top + 0.005])
+    depth = 0.06  # the setpoint ramps 6 cm down in 0.5 s, 5.5 cm into the object
+    physics.teleport_gripper(start)
+    slides = physics._ids()["gripper_dof"][:3]
+    record = {"lead": 0.0, "blocked_at": None, "speed": 0.0}
+    t0 = physics.data.time
+
+    def sample():
+        tcp = physics.tcp_position()
+        record["lead"] = max(record["lead"], float(np.linalg.norm(physics.data.ctrl[:3] - tcp)))
+        if record["blocked_at"] is None:
+            if physics.data.time - t0 >= 0.35:  # blocked for 0.3 s, the ramp 4 cm below the finger
+                record["blocked_at"] = float(tcp[2])
+                physics.set_object_pose(centre + np.array([0.0, 0.0, 0.5]), physics.object_quaternion())
+        else:
+            record["speed"] = max(record["speed"], float(np.linalg.norm(physics.data.qvel[slides])))
+
+    _Runner(physics, FrameHook(every=1, callback=sample)).move(start - (0, 0, depth), params.push_time,
+                                                               params.push_lead)  # fmt: skip
+    assert record["blocked_at"] > top - MAX_PENETRATION, "the finger was not blocked: the test would prove nothing"
+    assert record["lead"] <= params.push_lead + 1e-9
+    reach = np.sqrt(2.0 * MAX_FORCE / HAND_MASS * params.push_lead) + depth / params.push_time
+    assert record["speed"] <= reach, f"the freed finger lunged at {record['speed']:.2f} m/s (bound {reach:.2f})"

@@ -40,6 +40,16 @@ def test_every_ledger_is_readable_by_the_benchmarks_reader():
         assert isinstance(book["runs"], list) and book["runs"], path.name
 
 
+def test_every_ledger_names_the_package_version_it_ran_on():
+    """A physics change bumps the package version, so a figure without one cannot be placed."""
+    import re
+
+    paths = sorted((ROOT / "docs" / "results").glob("*.json"))
+    for path in paths:
+        version = json.loads(path.read_text()).get("package_version")
+        assert isinstance(version, str) and re.fullmatch(r"\d+\.\d+\.\d+", version), path.name
+
+
 def test_every_table_ledger_names_its_command_budget_machine_and_precision():
     page = _load_page_module()
     books = page.read_ledgers()
