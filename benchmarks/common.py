@@ -13,12 +13,15 @@ also for a file run as ``python benchmarks/x.py`` (the tests have them from pyte
 - ``build_actor``, ``saved_args``: a fresh actor of an agent, the ``Args`` a model was saved with;
 - ``in_scratch_folder``: where an agent's short run writes its ``runs/`` folder;
 - ``run_key``, ``read_ledger``, ``write_ledger``: the ledgers of ``docs/results/``;
-- ``cpu_name``: the CPU that a figure was measured on.
+- ``cpu_name``: the CPU that a figure was measured on;
+- ``package_version``, ``code_digest``: what made a cached result (its physics' version, its code).
 """
 
 from __future__ import annotations
 
+import ast
 import contextlib
+import hashlib
 import importlib
 import json
 import math
@@ -147,6 +150,37 @@ def write_ledger(path: Path, book: dict) -> None:
     runs = ",\n".join(json.dumps(r) for r in book["runs"])
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(f'{{{fields}"runs": [\n{runs}\n]}}\n')
+
+
+def package_version() -> str:
+    """nonprehensile_gym's version, which a change of the physics bumps: a cached episode of another
+    version is another simulation, never reused."""
+    import nonprehensile_gym
+
+    return nonprehensile_gym.__version__
+
+
+def code_digest(*folders: str) -> str:
+    """sha256 (12 hex digits) of the Python code under ``folders`` (relative to the checkout, e.g.
+    "nonprehensile_gym"), each module as its syntax tree without docstrings: a change of what the code
+    does changes it, an edit of a comment, a docstring or the layout does not. A cached result
+    records the digest of the code that made it, and is reused only under the same."""
+    h = hashlib.sha256()
+    for folder in folders:
+        files = sorted((ROOT / folder).rglob("*.py")) if (ROOT / folder).is_dir() else [ROOT / folder]
+        if not files or not all(f.is_file() for f in files):
+            raise ValueError(f"folders: {folder!r} holds no Python file under {ROOT}")
+        for path in files:
+            tree = ast.parse(path.read_text())
+            for node in ast.walk(tree):  # docstrings, of modules, classes, functions and attributes
+                for name in ("body", "orelse", "finalbody"):
+                    body = getattr(node, name, None)
+                    if isinstance(body, list) and body:
+                        kept = [b for b in body if not (isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)
+                                                        and isinstance(b.value.value, str))]  # fmt: skip
+                        setattr(node, name, kept or [ast.Pass()])
+            h.update(path.relative_to(ROOT).as_posix().encode() + b"\0" + ast.dump(tree).encode() + b"\0")
+    return h.hexdigest()[:12]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:

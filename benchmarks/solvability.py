@@ -114,7 +114,7 @@ def _env(spec: EpisodeSpec, camera_resolution: int, num_points: int):
 
 def run_episode(job: tuple) -> EpisodeRecord:
     """Run the planner on one episode (in a worker: each worker keeps its own envs)."""
-    from nonprehensile_gym.geometry import GOAL_FACE_CHANGE_ANGLE, tilt_angle
+    from nonprehensile_gym.geometry import GOAL_FACE_CHANGE_ANGLE, final_tilt_deg, tilt_angle
     from nonprehensile_gym.policies import OracleSearchPolicy
 
     spec, planner_kwargs, camera_resolution, num_points = job
@@ -138,7 +138,7 @@ def run_episode(job: tuple) -> EpisodeRecord:
         solved=bool(info["is_success"]), pokes=pokes, start_distance=float(start_distance),
         final_distance=float(info["distance"]),
         start_tilt_deg=float(np.degrees(tilt_angle(start_quat, goal_quat))),
-        final_tilt_deg=float(np.degrees(tilt_angle(quat, goal_quat))),
+        final_tilt_deg=final_tilt_deg(info["object_pose"], info["goal_pose"]),
         needs_face_change=bool(tilt_angle(start_quat, goal_quat) > GOAL_FACE_CHANGE_ANGLE),
         goal_raise_mm=float(1000 * (goal_z - start_z)),
         face_changed=bool(tilt_angle(start_quat, quat) > GOAL_FACE_CHANGE_ANGLE),

@@ -249,6 +249,17 @@ class EvalJob:
 _ENVS: dict = {}
 
 
+def reference_code() -> dict:
+    """What made a reference row's episodes besides its configuration, part of its cache key: the
+    package version (the physics), the digest of nonprehensile_gym's code (env, task, physics, the
+    pusher and the planner: ``code_digest``) and the rule of the policy's generator."""
+    from benchmarks.common import code_digest, package_version
+    from nonprehensile_rl.evaluation import POLICY_STREAMS
+
+    return {"package_version": package_version(), "code_sha256": code_digest("nonprehensile_gym"),
+            "policy_streams": POLICY_STREAMS}  # fmt: skip
+
+
 def reference_episode(job: tuple) -> dict:
     """One protocol episode of a reference policy (a worker's envs are cached between calls).
 
@@ -260,8 +271,9 @@ def reference_episode(job: tuple) -> dict:
     import gymnasium as gym
 
     import nonprehensile_gym  # noqa: F401  (registers the ids)
-    from nonprehensile_gym.geometry import GOAL_FACE_CHANGE_ANGLE, tilt_angle
+    from nonprehensile_gym.geometry import GOAL_FACE_CHANGE_ANGLE, final_tilt_deg, tilt_angle
     from nonprehensile_gym.policies import OracleSearchPolicy, planar_push_policy
+    from nonprehensile_rl.evaluation import policy_streams
 
     kind, env_id, object_set, split, name, seed, num_points, camera_resolution, planner = job
     key = (kind, env_id, object_set, split, num_points, camera_resolution)
@@ -272,11 +284,12 @@ def reference_episode(job: tuple) -> dict:
     start = time.perf_counter()
     obs, info = env.reset(seed=seed, options={"object": name})
     start_quat, goal_quat = info["object_pose"][3:], info["goal_pose"][3:]
+    policy_seq = policy_streams(seed)[0]  # the episode's policy branch, not the env's stream
     if kind == "scripted_pusher":
-        rng = np.random.default_rng(seed)
+        rng = np.random.default_rng(policy_seq)
         policy, search = (lambda o: planar_push_policy(o, rng)), None
     else:
-        search = OracleSearchPolicy(seed=seed, **planner)
+        search = OracleSearchPolicy(seed=policy_seq, **planner)
         policy = lambda o: search(env, o)
     pokes = invalid = simulated = 0
     done = False
@@ -292,7 +305,7 @@ def reference_episode(job: tuple) -> dict:
             "invalid_pokes": invalid, "start_tilt_deg": round(float(np.degrees(tilt)), 2),
             "needs_face_change": bool(tilt > GOAL_FACE_CHANGE_ANGLE),
             "face_changed": bool(tilt_angle(start_quat, info["object_pose"][3:]) > GOAL_FACE_CHANGE_ANGLE),
-            "final_tilt_deg": round(float(np.degrees(tilt_angle(info["object_pose"][3:], goal_quat))), 2),
+            "final_tilt_deg": round(final_tilt_deg(info["object_pose"], info["goal_pose"]), 2),
             "simulated_pokes": simulated, "physics_error": str(info.get("physics_error", "")),
             "wall_s": round(time.perf_counter() - start, 2)}  # fmt: skip
 
@@ -834,7 +847,7 @@ def main(argv: list[str] | None = None) -> None:
     planner_config = {k: getattr(planner, k) for k in ("k", "k_max", "gap_share", "beam", "k2", "tilt_weight", "mix",
                                                        "overshoot")}
     env_config = {"env_id": ENV_ID, "object_set": object_set, "num_points": budget.num_points,
-                  "camera_resolution": budget.camera_resolution}  # fmt: skip
+                  "camera_resolution": budget.camera_resolution, **reference_code()}  # fmt: skip
     refs = book.get("references", {})
     ref_plan = {
         "scripted_pusher": ({**env_config, "protocol_sha256": protocol_sha}, protocol),

@@ -102,6 +102,14 @@ def tilt_angle(quaternion_a, quaternion_b) -> float:
     return float(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
+def final_tilt_deg(object_pose, goal_pose) -> float:
+    """deg in [0, 180]: the angle between the object's up direction and the goal's, both in the
+    object frame (``tilt_angle`` of the poses' quaternions), i.e. which face the object was left on
+    relative to the goal's, whatever its yaw. object_pose, goal_pose: (7,) position (m) and
+    quaternion (w, x, y, z), as the env's ``info["object_pose"]`` and ``info["goal_pose"]``."""
+    return float(np.degrees(tilt_angle(np.asarray(object_pose)[3:7], np.asarray(goal_pose)[3:7])))
+
+
 def canonical_yaw(quat: np.ndarray) -> np.ndarray:
     """Rotate ``quat`` about world z so that the object's x axis (or y, if x is nearly
     vertical) points along world +x in projection. Removes the arbitrary yaw of a drop."""

@@ -10,7 +10,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from nonprehensile_gym.geometry import tilt_angle
+from nonprehensile_gym.geometry import final_tilt_deg
 from nonprehensile_gym.objects import load_object_set
 from nonprehensile_gym.registration import ENV_IDS
 from nonprehensile_rl.envs import env_kwargs, to_tensor
@@ -32,6 +32,34 @@ def read_protocol(path: str | Path) -> dict[str, list[tuple[str, int]]]:
         raise ValueError(f"--eval-protocol: {path} must hold {{'episodes': {{split: [[object, seed], ...]}}}} "
                          f"with splits among {SPLITS}")  # fmt: skip
     return {split: [(str(name), int(seed)) for name, seed in rows] for split, rows in episodes.items()}
+
+
+POLICY_STREAM = 1
+"""The spawn key of an episode's policy stream: the env draws from ``SeedSequence(seed)`` (Gymnasium's
+``reset(seed=seed)``), the policy from ``SeedSequence(seed, spawn_key=(POLICY_STREAM,))``, a branch
+that shares no bits with it."""
+POLICY_STREAMS = "SeedSequence(reset seed, spawn_key=(1,)).spawn(2): numpy, torch"
+"""The rule ``policy_streams`` applies, recorded with every evaluation that draws from it: an
+evaluation made under another rule is not reused."""
+COUPLED_STREAMS = "coupled: numpy default_rng(reset seed), the env's own stream; torch manual_seed(reset seed)"
+"""The rule before ``policy_streams``, as the ledgers name the evaluations made under it: the policy's
+numpy generator replayed the env's draws (HACMan's epsilon draw was the env's scale draw)."""
+
+
+def policy_streams(seed: int) -> tuple[np.random.SeedSequence, np.random.SeedSequence]:
+    """(numpy's, torch's) seed sequences of a policy in the episode reset with ``seed``: the two
+    children of the episode's policy branch (``POLICY_STREAM``), independent of the env's stream and
+    of each other. ``np.random.default_rng(numpy's)`` is the policy's generator (the agents', the
+    scripted pusher's, the planner's); ``torch_seed(torch's)`` seeds torch's."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed: must be a non-negative integer (an episode's reset seed), got {seed!r}")
+    numpy_seq, torch_seq = np.random.SeedSequence(int(seed), spawn_key=(POLICY_STREAM,)).spawn(2)
+    return numpy_seq, torch_seq
+
+
+def torch_seed(seq: np.random.SeedSequence) -> int:
+    """A 64-bit seed for ``torch.manual_seed`` from a seed sequence."""
+    return int(seq.generate_state(1, np.uint64)[0])
 
 
 EVAL_SEED_BASE = 100_000  # evaluation episode ep resets with EVAL_SEED_BASE + ep: apart from training's seeds
@@ -56,9 +84,10 @@ def evaluate(
     the episodes of ``block_episodes`` (``args.eval_episodes`` per split), or the given ones
     ({split: [(object, seed), ...]}, e.g. ``read_protocol``). ``eval_envs`` caches the envs between
     calls; ``modules`` (the networks) are put in eval mode meanwhile. ``stochastic``: the policy as
-    it explores, each episode with its own generators seeded by its reset seed (numpy's passed to
-    the policy, torch's in a forked state), so that an evaluation is reproducible and leaves the
-    training run's generators as they were. Returns {split: {"success":
+    it explores, each episode with its own generators from its reset seed's policy branch
+    (``policy_streams``: numpy's passed to the policy, torch's in a forked state), never the env's
+    stream, so that an evaluation is reproducible, its draws are independent of the episode's, and
+    the training run's generators are left as they were. Returns {split: {"success":
     [...], "distance": [...] (m), "objects": [...], "seeds": [...], "pokes": [...], "invalid_pokes":
     [...], "final_tilt_deg": [...], "physics_error": [...]}}, one entry per episode (invalid pokes:
     pokes whose pre-contact pose was in collision or unreachable; final_tilt_deg: the angle between
@@ -90,11 +119,14 @@ def evaluate(
                 env = eval_envs[key]
                 obs, info = env.reset(seed=seed)
             done, pokes, invalid = False, 0, 0
-            rng = np.random.default_rng(seed) if stochastic else None
+            rng, torch_seq = None, None
+            if stochastic:
+                numpy_seq, torch_seq = policy_streams(seed)
+                rng = np.random.default_rng(numpy_seq)
             devices = [device] if torch.device(device).type == "cuda" else []
             with torch.random.fork_rng(devices=devices, enabled=stochastic):
                 if stochastic:
-                    torch.manual_seed(seed)
+                    torch.manual_seed(torch_seed(torch_seq))
                 while not done:
                     points, flow = to_tensor(obs, device)
                     location, motion = policy(points[None], flow[None], rng)
@@ -108,7 +140,7 @@ def evaluate(
             res["seeds"].append(seed)
             res["pokes"].append(pokes)
             res["invalid_pokes"].append(invalid)
-            res["final_tilt_deg"].append(round(float(np.degrees(tilt_angle(info["object_pose"][3:], info["goal_pose"][3:]))), 2))
+            res["final_tilt_deg"].append(round(final_tilt_deg(info["object_pose"], info["goal_pose"]), 2))
             res["physics_error"].append(str(info.get("physics_error") or ""))
     for m in modules:
         m.train()
