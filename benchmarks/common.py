@@ -24,7 +24,6 @@ import contextlib
 import hashlib
 import importlib
 import json
-import math
 import os
 import tempfile
 import time
@@ -183,17 +182,19 @@ def code_digest(*folders: str) -> str:
     return h.hexdigest()[:12]
 
 
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """The Wilson score interval of a binomial proportion (95 % for the default z): unlike the
-    normal approximation it stays inside [0, 1] and is not empty at 0 or n successes."""
+def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion (scipy's ``binomtest(...).proportion_ci``):
+    unlike the normal approximation it stays inside [0, 1] and is not empty at 0 or n successes."""
+    from scipy.stats import binomtest
+
     if n <= 0:
         raise ValueError(f"n: need at least one episode, got {n}")
     if not 0 <= successes <= n:
         raise ValueError(f"successes: must be in [0, n={n}], got {successes}")
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence: must be in (0, 1), got {confidence}")
+    ci = binomtest(int(successes), int(n)).proportion_ci(confidence, method="wilson")
+    return float(ci.low), float(ci.high)
 
 
 def best_ms(fn, repeats: int, warmup: int = 1) -> float:

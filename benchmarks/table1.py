@@ -324,8 +324,19 @@ def reference_split(records: list[dict]) -> dict:
     return out
 
 
+def stale_note(row: dict | None, config: dict) -> str:
+    """Why a ledger's reference row is not reused under ``config`` ("" where it is, or there is none):
+    the fields of its configuration that differ, the package version and the code's digest among them."""
+    if not row or row.get("config") == config:
+        return ""
+    old = row.get("config") or {}
+    differ = [f"{k} {old.get(k, '(not recorded)')} -> {config[k]}" for k in config if old.get(k) != config[k]]
+    return "the ledger's were made under another " + "; ".join(differ) + ": not reused"
+
+
 def cached_episodes(row: dict | None, config: dict) -> dict[tuple, dict]:
-    """{(split, object, seed): episode record} of a ledger's reference row made with ``config``."""
+    """{(split, object, seed): episode record} of a ledger's reference row made with ``config``: the
+    same configuration, package version, code digest and policy-stream rule (``reference_code``)."""
     if not row or row.get("config") != config:
         return {}
     out = {}
@@ -375,7 +386,8 @@ def summarise_row(label: str, method: str, kind: str, splits: list[dict], episod
     (cm: quartiles), near misses (< twice the success distance), those left on the goal's face
     (final up direction within ``GOAL_FACE_CHANGE_ANGLE`` of the goal's: a miss in place or yaw, not
     in face), invalid pokes and diverged simulations (where recorded; a diverged episode's distance,
-    read from the broken state, is left out of the distances)."""
+    read from the broken state, is left out of the distances, the split's mean final distance
+    included)."""
     from nonprehensile_gym.geometry import GOAL_FACE_CHANGE_ANGLE
     from nonprehensile_gym.reward import SUCCESS_DISTANCE
 
@@ -391,7 +403,10 @@ def summarise_row(label: str, method: str, kind: str, splits: list[dict], episod
         success = [x for p in parts for x in p["success"]]
         distance = [x for p in parts for x in p["distance"]]
         keys = [(name, seed) for p in parts for name, seed in zip(p["objects"], p["seeds"])]
-        row["splits"][split] = {**_rate(success), "distance_cm": round(100 * float(np.mean(distance)), 2)}
+        errors = [e for p in parts for e in p.get("physics_error") or [None] * len(p["success"])]
+        kept = [d for d, error in zip(distance, errors) if not error]  # a diverged state's distance is no distance
+        row["splits"][split] = {**_rate(success), "distance_cm": round(100 * float(np.mean(kept)), 2) if kept else None,
+                                "diverged": sum(bool(e) for e in errors)}  # fmt: skip
         change = [ok for ok, key in zip(success, keys) if info[key][1]]
         same = [ok for ok, key in zip(success, keys) if not info[key][1]]
         row["face"][split] = {"change": [round(sum(change)), len(change)], "same": [round(sum(same)), len(same)]}
@@ -399,7 +414,6 @@ def summarise_row(label: str, method: str, kind: str, splits: list[dict], episod
         for ok, key in zip(success, keys):
             cats.setdefault(info[key][0], []).append(ok)
         row["categories"][split] = {c: [round(sum(v)), len(v)] for c, v in sorted(cats.items())}
-        errors = [e for p in parts for e in p.get("physics_error") or [None] * len(p["success"])]
         tilts = [t for p in parts for t in p.get("final_tilt_deg") or [None] * len(p["success"])]
         for ok, d, key, error, tilt in zip(success, distance, keys, errors, tilts):
             if error:
@@ -429,41 +443,133 @@ def _cm(x):
     return None if x is None else round(100 * float(x), 2)
 
 
+BOOTSTRAP = {"replicates": 10_000, "seed": 0, "confidence": 0.95}
+"""The object-level bootstrap (``benchmarks.intervals.object_bootstrap``): split i's draws come from
+``SeedSequence([seed, i])``, the same objects drawn for every row of the split."""
+
+EVALUATION_FIELDS = ("package_version", "code_sha256", "policy_streams")
+"""What made an evaluation besides its model and protocol: the package version (the physics), the
+code's digest and the rule of the policy's generator; part of every cache key."""
+
+
+def evaluation_of(made: dict | None) -> dict:
+    """{field: value or None} of ``EVALUATION_FIELDS`` in a learned record's ``evaluation_code`` or a
+    reference row's ``config``."""
+    return {f: (made or {}).get(f) for f in EVALUATION_FIELDS}
+
+
 def summarise(book: dict) -> dict:
-    """{"rows": [...], "other_protocol": [...]}: the learned rows pooled over seeds per (agent,
-    precision), in the paper's order, then the references, each as ``summarise_row``; rows evaluated
-    on another protocol than the ledger's (another --episodes) are named, not pooled."""
-    rows = []
+    """{"rows": [...], "paired": [...], "statistics": {...}, "other_protocol": [...]}. rows: the learned
+    rows pooled over the seeds of one (agent, precision, checkpoint rule, package version), in the
+    paper's order, then the references, each as ``summarise_row`` with per split its object-level
+    bootstrap interval (``object_lo``, ``object_hi``) and what evaluated it (``evaluation``); rows
+    evaluated on another protocol than the ledger's (another --episodes) are named, not pooled.
+    paired: ``paired_comparisons``."""
+    from benchmarks.intervals import object_bootstrap
+
+    rows, units = [], []
     sha = book["protocol"]["sha256"]
     learned = [r for r in book["runs"] if r.get("splits") and r.get("protocol_sha256") == sha]
     other = [f"{r['agent']} seed {r['seed']} ({r['precision']})" for r in book["runs"]
              if r.get("splits") and r.get("protocol_sha256") != sha]  # fmt: skip
     groups: dict[tuple, list] = {}
-    for r in learned:
-        groups.setdefault((r["agent"], r["precision"]), []).append(r)
-    precisions = {}
-    for agent, precision in groups:
-        precisions.setdefault(agent, set()).add(precision)
+    for r in learned:  # seeds pool only under the same precision, checkpoint rule and package version
+        made = evaluation_of(r.get("evaluation_code"))
+        groups.setdefault((r["agent"], r["precision"], r.get("checkpoint_rule"), made["package_version"]), []).append(r)
+    kinds: dict[str, list] = {}
+    for key in groups:
+        kinds.setdefault(key[0], []).append(key)
     rank = {a: i for i, a in enumerate(HYBRID_AGENTS)}
-    for (agent, precision), group in sorted(groups.items(), key=lambda kv: (rank.get(kv[0][0], 99), kv[0])):
-        label = AGENT_NAMES.get(agent, agent) + (f" ({precision})" if len(precisions[agent]) > 1 else "")
-        seeds = sorted(r["seed"] for r in group)
+
+    def bootstrap(row: dict, per_seed: list[dict]) -> None:
+        for split in row["splits"]:
+            parts = [p[split] for p in per_seed if split in p]
+            objects = parts[0]["objects"]
+            index = {(n, sd): i for i, (n, sd) in enumerate(zip(objects, parts[0]["seeds"]))}
+            wins = np.zeros((len(parts), len(objects)))
+            for j, p in enumerate(parts):
+                for name, seed, ok in zip(p["objects"], p["seeds"], p["success"]):
+                    wins[j, index[(name, seed)]] = ok
+            rng = np.random.default_rng(np.random.SeedSequence([BOOTSTRAP["seed"], SPLITS.index(split)]))
+            lo, hi = object_bootstrap(wins, objects, rng, BOOTSTRAP["replicates"], BOOTSTRAP["confidence"])
+            row["splits"][split].update(object_lo=round(lo, 4), object_hi=round(hi, 4), objects=len(set(objects)))
+
+    for key, group in sorted(groups.items(), key=lambda kv: (rank.get(kv[0][0], 99), [str(x) for x in kv[0]])):
+        agent, precision, rule, version = key
+        group = sorted(group, key=lambda r: r["seed"])
+        keys = kinds[agent]
+        label = AGENT_NAMES.get(agent, agent) + "".join(
+            f" ({text})" for differs, text in ((len({k[1] for k in keys}) > 1, precision),
+                                               (len({k[2] for k in keys}) > 1, f"{rule} checkpoints"),
+                                               (len({k[3] for k in keys}) > 1, f"package {version}")) if differs)  # fmt: skip
+        seeds = [r["seed"] for r in group]
         row = summarise_row(label, agent, "learned", [r["splits"] for r in group], book["episodes"], seeds)
-        row.update(precision=precision, env_steps=sorted({r.get("env_steps") for r in group}, key=str),
-                   paper=book["paper"]["rows"].get(agent),
+        made = [evaluation_of(r.get("evaluation_code")) for r in group]
+        row.update(precision=precision, checkpoint_rule=rule, env_steps=sorted({r.get("env_steps") for r in group}, key=str),
+                   paper=book["paper"]["rows"].get(agent), evaluation=made[0] if len({str(m) for m in made}) == 1 else made,
                    per_seed={str(r["seed"]): {c: _rate(r["splits"][c]["success"]) for c in COLUMNS if c in r["splits"]}
                              for r in group})  # fmt: skip
+        bootstrap(row, [r["splits"] for r in group])
         if all(r.get("splits_stochastic") for r in group):
             row["stochastic"] = {c: _rate([x for r in group for x in r["splits_stochastic"][c]["success"]])
                                  for c in COLUMNS if all(c in r["splits_stochastic"] for r in group)}  # fmt: skip
         rows.append(row)
+        for r in group:  # the paired tests compare single evaluations: one model on the protocol's episodes
+            units.append({"label": label if len(group) == 1 else f"{label} seed {r['seed']}", "method": agent,
+                          "package_version": version, "splits": r["splits"]})  # fmt: skip
     for kind in REFERENCES:
         ref = book.get("references", {}).get(kind)
         if ref and ref.get("splits"):
             row = summarise_row(REFERENCE_NAMES[kind], kind, kind, [ref["splits"]], book["episodes"], [])
             row["episodes_per_split"] = {s: len(v["success"]) for s, v in ref["splits"].items()}
+            row["evaluation"] = evaluation_of(ref.get("config"))
+            bootstrap(row, [ref["splits"]])
             rows.append(row)
-    return {"rows": rows, "other_protocol": other}
+            if kind == "scripted_pusher":
+                units.append({"label": row["label"], "method": kind, "package_version": row["evaluation"]["package_version"],
+                              "splits": ref["splits"]})  # fmt: skip
+    paired, left_out = paired_comparisons(units, book.get("package_version"))
+    statistics = {"bootstrap": BOOTSTRAP, "comparisons": len(paired), "multiplicity": "holm",
+                  "left_out_of_comparisons": left_out}  # fmt: skip
+    return {"rows": rows, "paired": paired, "statistics": statistics, "other_protocol": other}
+
+
+def _sig(p: float) -> float:
+    return float(f"{p:.3g}")
+
+
+def paired_comparisons(units: list[dict], version: str | None) -> tuple[list[dict], list[str]]:
+    """The paired tests of a table: per split (in ``COLUMNS`` order), each learned evaluation against
+    the scripted pusher, then each pair of learned evaluations, on the episodes both ran (matched by
+    object and seed): ``benchmarks.intervals.paired_comparison`` of the first against the second, with
+    its Holm-adjusted p-value over all the comparisons returned (``p_holm``). units: [{"label",
+    "method", "package_version", "splits"}], single evaluations; only those of the table's package
+    ``version`` are compared (another version is another simulation of the episodes), the others are
+    returned by label."""
+    from benchmarks.intervals import holm, paired_comparison
+
+    same = [u for u in units if u["package_version"] == version]
+    left_out = [u["label"] for u in units if u["package_version"] != version]
+    learned = [u for u in same if u["method"] not in REFERENCES]
+    pusher = [u for u in same if u["method"] == "scripted_pusher"]
+    pairs = [(u, p) for u in learned for p in pusher]
+    pairs += [(learned[i], learned[j]) for i in range(len(learned)) for j in range(i + 1, len(learned))]
+    out = []
+    for split in COLUMNS:
+        for first, second in pairs:
+            if split not in first["splits"] or split not in second["splits"]:
+                continue
+            a, b = (dict(zip(zip(u["splits"][split]["objects"], u["splits"][split]["seeds"]), u["splits"][split]["success"]))
+                    for u in (first, second))  # fmt: skip
+            keys = [k for k in a if k in b]
+            if not keys:
+                continue
+            test = paired_comparison([a[k] for k in keys], [b[k] for k in keys])
+            out.append({"split": split, "first": first["label"], "second": second["label"],
+                        **{k: round(v, 4) if isinstance(v, float) else v for k, v in test.items()}, "p": _sig(test["p"])})  # fmt: skip
+    for test, adjusted in zip(out, holm([t["p"] for t in out])):
+        test["p_holm"] = _sig(adjusted)
+    return out, left_out
 
 
 # --- the report: markdown from a ledger (printed here, and on the results page) ------------------------
@@ -504,21 +610,43 @@ def markdown(book: dict, level: str = "###") -> list[str]:
     out = [f"{level} Table 1 protocol, budget `{book['budget']}`: `{book['env_id']}`", "",
            f"Budget: {book['budget_text']}. Protocol: {book['protocol']['episodes_per_split']} episodes per split, "
            f"the same for every row (sha256 `{book['protocol']['sha256']}`: {book['protocol']['rule']}). "
-           f"Deterministic success with its Wilson 95 % interval (successes/episodes), seeds pooled. "
+           "Deterministic success with its Wilson 95 % interval over the row's episodes (successes/episodes); "
+           "a row pools the seeds of one precision, checkpoint rule and package version (`package`: the package "
+           f"version that evaluated it; this ledger was written by {book.get('package_version') or '(not recorded)'}). "
            f"Command: `{book['command']}`.", ""]  # fmt: skip
     body = []
     for r in rows:
         paper = r.get("paper") or {}
         body.append([r["label"], _seeds(r)] + [_cell(r["splits"].get(c)) for c in columns]
                     + [f"{paper[c][0]:.2f} +- {paper[c][1]:.2f}" if c in paper else None
-                       for c in ("unseen_category", "unseen_instance")])  # fmt: skip
-    out += _table(["method", "seeds"] + head + ["paper: unseen category", "paper: unseen instance"], body) + [""]
+                       for c in ("unseen_category", "unseen_instance")] + [_package(r, book)])  # fmt: skip
+    out += _table(["method", "seeds"] + head + ["paper: unseen category", "paper: unseen instance", "package"], body)
+    out += [""]
+    rules = [r for r in rows if r.get("checkpoint_rule") == "reset"]
+    if rules:
+        out += [", ".join(r["label"] for r in rules) + ": trained under the older checkpoint rule ('reset': a "
+                "checkpoint cut the running episodes, so the checkpoint interval is part of its numbers; the others "
+                "'snapshot': the episodes were saved and continued). Seeds of the two rules are not pooled.", ""]
+    out += _object_section(rows, columns, head, book["summary"].get("statistics", {}))
+    out += _paired_section(book["summary"], level)
     stochastic = [r for r in rows if r.get("stochastic")]
     if stochastic:
+        from nonprehensile_rl.evaluation import COUPLED_STREAMS
+
+        coupled = [r["label"] for r in stochastic if _streams(r) == COUPLED_STREAMS]
         out += ["The same models' stochastic policy (`--eval-mode stochastic`: sampled location and motion, as "
                 "they explore; HACMan's rule softmax(Q1 / T) with epsilon), on the same episodes:", ""]  # fmt: skip
-        out += _table(["method", "seeds"] + head, [[r["label"], _seeds(r)] + [_cell(r["stochastic"].get(c))
-                                                   for c in columns] for r in stochastic]) + [""]  # fmt: skip
+        out += _table(["method", "seeds"] + head + ["policy streams"],
+                      [[r["label"], _seeds(r)] + [_cell(r["stochastic"].get(c)) for c in columns]
+                       + ["coupled" if r["label"] in coupled else _streams(r) and "independent" or "not recorded"]
+                       for r in stochastic]) + [""]  # fmt: skip
+        if coupled:
+            out += [f"{', '.join(coupled)}: evaluated under the coupled streams ({COUPLED_STREAMS}), before each "
+                    "policy got its own branch of the episode seed; their models are gone, so they stand as "
+                    "evaluated. HACMan's epsilon draw there replayed the env's scale draw (every first-poke "
+                    "exploration fell on a 0.8-scale episode); the SAC agents sample from torch's generator, which "
+                    "the coupling did not touch, but their torch seed was the episode seed itself. The "
+                    "deterministic rows draw nothing.", ""]  # fmt: skip
     if book["summary"].get("other_protocol"):
         out += ["Evaluated on another protocol, not in the table (run the command again with their seeds): "
                 + ", ".join(book["summary"]["other_protocol"]) + ".", ""]  # fmt: skip
@@ -577,6 +705,79 @@ def markdown(book: dict, level: str = "###") -> list[str]:
             + f", `{r.get('machine', 'not recorded')}`" for r in learned)
             + ".", ""]  # fmt: skip
     return out
+
+
+def _package(row: dict, book: dict) -> str:
+    made = row.get("evaluation") or {}
+    if isinstance(made, list):
+        return "several"
+    version = made.get("package_version") or "not recorded"
+    other = made.get("package_version") != book.get("package_version")
+    stale = made.get("code_sha256") and book.get("code_sha256") and row["kind"] != "learned" and (
+        made["code_sha256"] != book["code_sha256"])  # fmt: skip
+    return version + (" (another version: not compared)" if other else "") + (" (older code)" if stale else "")
+
+
+def _streams(row: dict) -> str | None:
+    made = row.get("evaluation") or {}
+    return None if isinstance(made, list) else made.get("policy_streams")
+
+
+def _bootstrap_cell(s: dict | None) -> str:
+    if s is None or s.get("object_lo") is None:
+        return "-"
+    return f"{s['rate']:.2f} [{s['object_lo']:.2f}, {s['object_hi']:.2f}] ({s['objects']} objects)"
+
+
+def _object_section(rows: list[dict], columns: list[str], head: list[str], statistics: dict) -> list[str]:
+    boot = statistics.get("bootstrap")
+    if not boot:
+        return []
+    out = ["Where the uncertainty is: a split's episodes come from a few objects (unseen category: 5, unseen "
+           "instance: 7) and most rows from one training seed, so the Wilson interval above, which takes every "
+           "episode for an independent trial, is the interval of these objects and this seed only. Below, the same "
+           "success with a bootstrap interval over objects: each replicate draws the split's objects with "
+           "replacement and, within each object drawn, the row's seeds with replacement (rliable's stratified "
+           "bootstrap with the objects as its tasks, resampled too), "
+           f"{boot['replicates']:,} replicates, percentile {100 * boot['confidence']:.0f} % interval, the same object "
+           "draws for every row (seeded). It is the interval of a claim about new objects of the split; with 5 "
+           "objects it is itself coarse, and a row of one seed still says nothing of another seed.", ""]  # fmt: skip
+    body = [[r["label"], _seeds(r)] + [_bootstrap_cell(r["splits"].get(c)) for c in columns] for r in rows]
+    return out + _table(["method", "seeds"] + [f"{h}: over objects" for h in head], body) + [""]
+
+
+def _p(x: float) -> str:
+    return "< 0.0001" if x < 1e-4 else f"{x:.4f}"
+
+
+def _paired_section(summary: dict, level: str) -> list[str]:
+    tests = summary.get("paired")
+    if not tests:
+        return []
+    stats = summary.get("statistics", {})
+    out = [f"{level}# Paired comparisons", "",
+           "Every row ran the same episodes, so two rows are compared episode by episode, not by whether their "
+           "intervals overlap: the difference in success (first minus second) with its 95 % score interval for "
+           "paired proportions (Newcombe's method 10), the episodes only one of the two solved, and the exact "
+           "McNemar test (two-sided binomial test of those discordant episodes). The family is the "
+           f"{stats.get('comparisons', len(tests))} comparisons of this table (per split, each learned evaluation "
+           "against the scripted pusher and each pair of learned evaluations; a row of several seeds is compared "
+           "seed by seed); Holm's step-down adjustment keeps the chance of any false claim among them under 5 % "
+           "whatever their dependence: a difference is claimed where the Holm p is under 0.05 (in bold). Not "
+           "adjusted for the object-level uncertainty above: a paired test says the two policies differ on these "
+           "episodes, of these objects.", ""]  # fmt: skip
+    if stats.get("left_out_of_comparisons"):
+        out += ["Left out (another package version than the table's, another simulation of the episodes): "
+                + ", ".join(stats["left_out_of_comparisons"]) + ".", ""]
+    body = []
+    for t in tests:
+        holm = _p(t["p_holm"])
+        body.append([t["split"].replace("_", " "), t["first"], t["second"],
+                     f"{(t['both'] + t['first_only']) / t['n']:.3f} / {(t['both'] + t['second_only']) / t['n']:.3f}",
+                     f"{t['first_only']} / {t['second_only']}", f"{t['diff']:+.3f} [{t['lo']:+.3f}, {t['hi']:+.3f}]",
+                     _p(t["p"]), f"**{holm}**" if t["p_holm"] < 0.05 else holm])  # fmt: skip
+    return out + _table(["split", "first", "second", "success", "only first / only second", "difference [95 %]",
+                         "McNemar p", "Holm p"], body) + [""]  # fmt: skip
 
 
 # --- the command --------------------------------------------------------------------------------------
@@ -668,8 +869,12 @@ def plan_evaluations(jobs, kept: dict, protocol: dict, protocol_path: Path, work
                 rows[key] = record
             continue
         model = job.folder() / f"{job.agent}.cleanrl_model"
-        record.update(model_sha256=file_digest(model), protocol_sha256=sha)
-        same = old.get("model_sha256") == record["model_sha256"] and old.get("protocol_sha256") == sha
+        record.update(model_sha256=file_digest(model), protocol_sha256=sha, evaluation_code=evaluation_code(job.agent))
+        same = (old.get("model_sha256") == record["model_sha256"] and old.get("protocol_sha256") == sha
+                and evaluation_of(old.get("evaluation_code")) == record["evaluation_code"])  # fmt: skip
+        if old.get("splits") and not same and old.get("model_sha256") == record["model_sha256"]:
+            print(f"{job.agent} seed {job.seed}: the ledger's evaluations of this model were made by "
+                  f"{_made_by(old.get('evaluation_code'))}, not by this code: evaluated again")  # fmt: skip
         rows[key] = record
         for mode, slot in EVAL_MODES.items():  # the deterministic policy and the stochastic one
             recorded = old.get(slot) if same else None  # this model's episodes on this protocol
@@ -682,6 +887,24 @@ def plan_evaluations(jobs, kept: dict, protocol: dict, protocol_path: Path, work
             log = work / f"eval_{job.agent}_{job.seed}_{mode}.log"
             evals.append((key, slot, EvalJob(job.agent, job.seed, model, protocol_path, out, log, mode=mode), recorded))
     return rows, evals
+
+
+def evaluation_code(agent: str) -> dict:
+    """What makes a learned row's evaluation besides its model and protocol, part of its cache key:
+    the package version, the digest of the code that runs it (nonprehensile_gym, nonprehensile_rl and
+    the agent's file: ``code_digest``) and the rule of the policy's generator."""
+    from benchmarks.common import code_digest, package_version
+    from nonprehensile_rl.evaluation import POLICY_STREAMS
+
+    return {"package_version": package_version(),
+            "code_sha256": code_digest("nonprehensile_gym", "nonprehensile_rl", f"agents/{agent}.py"),
+            "policy_streams": POLICY_STREAMS}  # fmt: skip
+
+
+def _made_by(made: dict | None) -> str:
+    made = evaluation_of(made)
+    return (f"package {made['package_version'] or '(not recorded)'}, code {made['code_sha256'] or '(not recorded)'}, "
+            f"policy streams {made['policy_streams'] or '(not recorded)'}")  # fmt: skip
 
 
 def ledger_only(jobs: list, book: dict) -> list:
@@ -728,7 +951,9 @@ def reference_row(kind: str, config: dict, wanted: dict, old: dict | None, plann
              config["camera_resolution"], planner)
             for split, rows in wanted.items() for name, seed in rows if (split, name, seed) not in cached]  # fmt: skip
     if todo:
-        print(f"{REFERENCE_NAMES[kind]}: {len(todo)} episodes to run ({len(cached)} cached)", flush=True)
+        note = stale_note(old, config)
+        print(f"{REFERENCE_NAMES[kind]}: {len(todo)} episodes to run ({len(cached)} cached)"
+              + (f"; {note}" if note else ""), flush=True)  # fmt: skip
     found = {(r["split"], r["object"], r["seed"]): r for r in run_references(todo, workers)}
     if again:
         compare_episodes(REFERENCE_NAMES[kind], before, found)
@@ -888,8 +1113,10 @@ def main(argv: list[str] | None = None) -> None:
             cached = {} if kind in a.reevaluate else cached_episodes(refs.get(kind), config)
             todo = sum((s, n, sd) not in cached for s, rows in wanted.items() for n, sd in rows)
             total = sum(len(v) for v in wanted.values())
+            note = stale_note(refs.get(kind), config)
             print(f"{REFERENCE_NAMES[kind]}: {total} episodes, {total - todo} cached in the ledger, {todo} to run"
-                  + (" (again: compared with the ledger's)" if kind in a.reevaluate and refs.get(kind) else ""))
+                  + (" (again: compared with the ledger's)" if kind in a.reevaluate and refs.get(kind) else "")
+                  + (f" ({note})" if note and wanted else ""))  # fmt: skip
         print("dry run: nothing launched, nothing written")
         return
 
@@ -920,7 +1147,7 @@ def main(argv: list[str] | None = None) -> None:
             del refs[kind]
 
     header = {"env_id": ENV_ID, "kind": "table1", "budget": a.budget, "budget_text": budget.text, "command": command,
-              "machine": here, "protocol": {"episodes_per_split": episodes, "sha256": protocol_sha,
+              "machine": here, **{k: env_config[k] for k in ("package_version", "code_sha256")}, "protocol": {"episodes_per_split": episodes, "sha256": protocol_sha,
                                             "rule": PROTOCOL_RULE, "object_set": object_set},
               "paper": PAPER}  # fmt: skip
     with ledger_lock(work):  # another command may have written its rows since this one read the ledger

@@ -38,6 +38,8 @@ PAGE = ROOT / "docs" / "results.md"
 README = ROOT / "README.md"
 
 SPLITS = ("train", "unseen_instance", "unseen_category")
+HEADLINE_SPLITS = ("unseen_category", "unseen_instance", "train")
+"""The headline's split columns, in the paper's Table 1 order."""
 HEADLINE_TASKS = ("PoseAlignCubePlanar-v0", "PoseAlignPlanar-v0")  # the README headline's learning columns
 HEADLINE_TABLE1 = "table1_cpu"  # and its 6D column: the Table 1 ledger of the CPU budget
 TASKS = (*HEADLINE_TASKS, "PoseAlign6D-v0")
@@ -297,20 +299,28 @@ def scripted(books: dict, label: str, column: str = "procedural44") -> str | Non
 
 
 def table1_rates(books: dict, stem: str = HEADLINE_TABLE1) -> dict[str, str]:
-    """{method: "train / unseen instance / unseen category"} of a Table 1 ledger's summary (the
-    deterministic policy, seeds pooled, from the success counts; '-' for a split without episodes),
-    the learned rows with their seed count, and, where an agent has rows of several precisions, each
-    labelled with its precision, joined by "; "; {} without the ledger."""
+    """{method: "unseen category / unseen instance / train (episodes per split, seeds)"} of a Table 1
+    ledger's summary (the deterministic policy, in the paper's column order, from the success counts;
+    '-' for a split without episodes); where an agent has several rows (precisions, checkpoint rules),
+    each labelled as the table labels it, joined by "; "; {} without the ledger."""
     rows = books.get(stem, {}).get("summary", {}).get("rows", [])
-    precisions = defaultdict(int)
+    several = defaultdict(int)
     for row in rows:
-        precisions[row["method"]] += row["kind"] == "learned"
+        several[row["method"]] += row["kind"] == "learned"
     out: dict[str, str] = {}
     for row in rows:
         cell = " / ".join(f"{row['splits'][s]['k'] / row['splits'][s]['n']:.2f}" if s in row["splits"] else "-"
-                          for s in SPLITS)  # fmt: skip
+                          for s in HEADLINE_SPLITS)  # fmt: skip
+        counts = sorted({v["n"] for v in row["splits"].values()})
+        episodes = f"{'-'.join(map(str, counts))} ep."
         if row["kind"] == "learned":
-            cell += f" ({len(row['seeds'])}" + (f", {row['precision']})" if precisions[row["method"]] > 1 else ")")
+            seeds = f"{len(row['seeds'])} seed" + ("s" if len(row["seeds"]) > 1 else "")
+            name = AGENT_NAMES.get(row["method"], row["method"])
+            label = row["label"][len(name):].strip(" ()") if several[row["method"]] > 1 else ""
+            label = label or (row["precision"] if several[row["method"]] > 1 else "")
+            cell += f" ({label + ': ' if label else ''}{episodes}, {seeds})"
+        else:
+            cell += f" ({episodes})"
         out[row["method"]] = f"{out[row['method']]}; {cell}" if row["method"] in out else cell
     return out
 
@@ -326,27 +336,28 @@ def headline(books: dict) -> list[str]:
         c, p = cube.get((agent, "bf16", 200)), planar.get((agent, "bf16", 96))
         rows.append([AGENT_NAMES[agent],
                      None if c is None else f"{rate(*c['train'][:2])} ({len(c['seeds'])})",
-                     None if p is None else f"{' / '.join(f'{p[s][0] / p[s][1]:.2f}' for s in SPLITS)} "
+                     None if p is None else f"{' / '.join(f'{p[s][0] / p[s][1]:.2f}' for s in HEADLINE_SPLITS)} "
                                             f"({len(p['seeds'])})",
                      six.get(agent)])  # fmt: skip
-    unseen = scripted(books, "the same, unseen instances")
+    unseen = scripted(books, "the same, unseen instances")  # "unseen instance / unseen category"
     rows.append(["scripted planar pusher", scripted(books, "cube-planar"),
-                 None if unseen is None else f"{scripted(books, 'PoseAlignPlanar-v0 as registered')} / {unseen}",
+                 None if unseen is None else " / ".join([*unseen.split(" / ")[::-1],
+                                                         scripted(books, "PoseAlignPlanar-v0 as registered")]),
                  six.get("scripted_pusher")])  # fmt: skip
     randoms = [books.get(f"learning_{t}", {}).get("random_policy") for t in HEADLINE_TASKS]
     rows.append(["random policy"] + [None if r is None else f"{r['success']:.2f}" for r in randoms] + [None])
     if not book:  # no 6D column without a Table 1 ledger
         rows = [row[:-1] for row in rows]
     header = ["agent", "`PoseAlignCubePlanar-v0`: success, 200 episodes (seeds)",
-              "`PoseAlignPlanar-v0`: train / unseen instance / unseen category, 96 episodes each (seeds)"]
+              "`PoseAlignPlanar-v0`: unseen category / unseen instance / train, 96 episodes each (seeds)"]
     note = ("Final models after 50k env steps with `--preset cpu`, seeds pooled (95 % Wilson interval on the cube), on "
             "shared 2-core CPU VMs. The cube and planar columns: bf16, the pusher and the random policy on 100 episodes.")
     if book:
-        header.append("`PoseAlign6D-v0`, Table 1 protocol: train / unseen instance / unseen category, "
-                      f"{book['protocol']['episodes_per_split']} episodes each (seeds)")
+        header.append("`PoseAlign6D-v0`, Table 1 protocol: unseen category / unseen instance / train "
+                      "(episodes per split, seeds)")
         precision = sorted({r["precision"] for r in book["summary"]["rows"] if r["kind"] == "learned"})
         note += (" The 6D column: the deterministic policy on the paper's Table 1 protocol at the `cpu` budget "
-                 f"({', '.join(precision) or '-'}; the paper's own figures, at 200k env steps with its network on a "
+                 f"({', '.join(precision) or '-'}; seeds pooled only under one checkpoint rule; the paper's own figures, at 200k env steps with its network on a "
                  "GPU, are beside ours in the results page's Table 1 section); '-' where no run has finished.")
     return table(header, rows) + ["", note]
 

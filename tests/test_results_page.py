@@ -88,8 +88,10 @@ def test_the_headline_6d_column_is_the_table1_ledgers_deterministic_success():
         label = "scripted planar pusher" if row["kind"] == "scripted_pusher" else AGENT_NAMES[row["method"]]
         line = next(x for x in lines if x.startswith(f"| {label} |"))
         six = line.strip("|").split("|")[3].strip()
-        want = " / ".join(f"{row['splits'][s]['k'] / row['splits'][s]['n']:.2f}" for s in page.SPLITS)
-        assert want in six, (label, six, want)
+        # the paper's column order, and the row's own episode count (a pooled row's is its seeds' sum)
+        assert page.HEADLINE_SPLITS == ("unseen_category", "unseen_instance", "train")
+        want = " / ".join(f"{row['splits'][s]['k'] / row['splits'][s]['n']:.2f}" for s in page.HEADLINE_SPLITS)
+        assert want in six and f"{row['splits']['train']['n']} ep." in six, (label, six, want)
 
 
 def test_the_headline_6d_column_labels_each_precision_and_marks_a_missing_split():
@@ -98,13 +100,16 @@ def test_the_headline_6d_column_labels_each_precision_and_marks_a_missing_split(
     page = _load_page_module()
     books = copy.deepcopy(page.read_ledgers())
     rows = books[page.HEADLINE_TABLE1]["summary"]["rows"]
-    twin = copy.deepcopy(rows[0])  # the first agent's row again, as if run in the other precision
+    methods = [r["method"] for r in rows]
+    i = next(i for i, r in enumerate(rows) if methods.count(r["method"]) == 1 and r["kind"] == "learned")
+    rows[:] = rows[i:]  # from an agent of one row
+    twin = copy.deepcopy(rows[0])  # that agent's row again, as if run in the other precision
     twin["precision"] = "bf16" if twin["precision"] == "fp32" else "fp32"
     twin["splits"]["train"].update(k=100, n=200)
     rows.insert(1, twin)
     del rows[2]["splits"]["train"]
     rates = page.table1_rates(books)
     first, second = rates[rows[0]["method"]].split("; ")
-    assert first.endswith(f", {rows[0]['precision']})") and second.startswith("0.50 / ")
-    assert second.endswith(f"({len(twin['seeds'])}, {twin['precision']})")
-    assert rates[rows[2]["method"]].startswith("- / ")
+    assert f"({rows[0]['precision']}: " in first and f"({twin['precision']}: " in second
+    assert " / 0.50 (" in second and second.endswith(f" seed{'s' if len(twin['seeds']) > 1 else ''})")
+    assert rates[rows[2]["method"]].split(" (")[0].endswith(" / -")

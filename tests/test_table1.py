@@ -24,6 +24,7 @@ import pytest
 from benchmarks import launchers, learning, table1
 from benchmarks.common import ROOT
 from benchmarks.final_eval import wilson_interval
+from nonprehensile_rl.evaluation import COUPLED_STREAMS
 
 NAMES = {"train": ["a_00", "a_01", "b_00"], "unseen_instance": ["a_02"], "unseen_category": ["c_00", "c_01"]}
 
@@ -130,8 +131,8 @@ def test_the_dry_run_prints_the_commands_and_writes_nothing(tmp_path):
 
 def test_the_dry_run_plans_what_the_run_would_do_with_the_ledger(tmp_path):
     """The dry run's evaluations are the real run's plan (``plan_evaluations``): an evaluation that the
-    ledger holds for this model and protocol is reused, the others listed, and --reevaluate lists
-    every one again, marked as compared with the ledger's."""
+    ledger holds for this model and protocol, made by this package version and code, is reused, the
+    others listed, and --reevaluate lists every one again, marked as compared with the ledger's."""
     runs = _fake_runs(tmp_path)
     argv = ["--budget", "cpu", "--agents", "hacman", "hysac", "--seeds", "1", "--runs-dir", str(runs),
             "--ledger-dir", str(tmp_path / "ledger"), "--episodes", "2", "--planner-episodes", "0"]  # fmt: skip
@@ -153,11 +154,20 @@ def test_the_dry_run_plans_what_the_run_would_do_with_the_ledger(tmp_path):
                   "distance": [0.1] * len(rows)} for s, rows in protocol.items()}  # fmt: skip
     record = {"agent": "hysac", "seed": 1, "precision": "fp32", "finished": True, "splits": splits,
               "model_sha256": table1.file_digest(runs / "PoseAlign6D-v0__hysac__1__90" / "hysac.cleanrl_model"),
-              "protocol_sha256": table1.digest(protocol)}  # fmt: skip
+              "protocol_sha256": table1.digest(protocol), "evaluation_code": table1.evaluation_code("hysac")}  # fmt: skip
     elsewhere = {**record, "agent": "hacman", "seed": 2, "model_sha256": "0" * 12}  # trained on another machine
     (tmp_path / "ledger").mkdir()
-    (tmp_path / "ledger" / "table1_cpu.json").write_text(
-        json.dumps({"env_id": table1.ENV_ID, "runs": [record, elsewhere]}))
+    ledger = tmp_path / "ledger" / "table1_cpu.json"
+    # the same model on the same protocol, evaluated by another package version, other code or under the
+    # coupled policy streams: evaluated again, saying why
+    for field, value in (("package_version", "0.1.0"), ("code_sha256", "0" * 12), ("policy_streams", COUPLED_STREAMS)):
+        made = {**record["evaluation_code"], field: value}
+        ledger.write_text(json.dumps({"env_id": table1.ENV_ID, "runs": [{**record, "evaluation_code": made}]}))
+        text = dry()
+        assert "--eval-mode deterministic" in text and "reused" not in text
+        assert f"hysac seed 1: the ledger's evaluations of this model were made by package {made['package_version']}, " \
+               f"code {made['code_sha256']}, policy streams {made['policy_streams']}, not by this code" in text
+    ledger.write_text(json.dumps({"env_id": table1.ENV_ID, "runs": [record, elsewhere]}))
     text = dry("--seeds", "1", "2")
     assert f"PoseAlign6D-v0 hacman seed 2: {table1.LEDGER_ONLY_NOTE}" in text  # its seed is not trained again
     assert "hacman seed 2: the ledger's evaluations (its model is not here)" in text
@@ -326,7 +336,7 @@ def test_the_report_is_in_the_papers_layout_with_the_papers_numbers_labelled():
     text = "\n".join(table1.markdown(_book()))
     header = next(line for line in text.splitlines() if line.startswith("| method | seeds"))
     assert header == ("| method | seeds | unseen category | train | paper: unseen category | "
-                      "paper: unseen instance |")  # no unseen instance episodes in this ledger  # fmt: skip
+                      "paper: unseen instance | package |")  # no unseen instance episodes in this ledger  # fmt: skip
     assert "| HACMan | 1, 2 | 0.62 [0.31, 0.86] (5/8) | 0.75 [0.30, 0.95] (3/4) | 0.80 +- 0.06 | 0.84 +- 0.05 |" in text
     assert "| HACMan | 2 | 0.50 [0.15, 0.85] (2/4) | 1.00 [0.34, 1.00] (2/2) |" in text  # per seed
     assert "200 runs per cell, 200k env steps, PointNet++ on a GPU" in text and "budget `cpu`" in text
