@@ -330,7 +330,8 @@ def stale_note(row: dict | None, config: dict) -> str:
     if not row or row.get("config") == config:
         return ""
     old = row.get("config") or {}
-    differ = [f"{k} {old.get(k, '(not recorded)')} -> {config[k]}" for k in config if old.get(k) != config[k]]
+    differ = [f"{k} {'(not recorded)' if old.get(k) is None else old[k]} -> {config[k]}" for k in config
+              if old.get(k) != config[k]]  # fmt: skip
     return "the ledger's were made under another " + "; ".join(differ) + ": not reused"
 
 

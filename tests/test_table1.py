@@ -180,6 +180,44 @@ def test_the_dry_run_plans_what_the_run_would_do_with_the_ledger(tmp_path):
     assert "scripted planar pusher: 6 episodes, 0 cached in the ledger, 6 to run" in text
 
 
+def test_a_reference_row_is_reused_only_under_the_package_version_code_and_streams_that_made_it(tmp_path, monkeypatch):
+    """The pusher's cached episodes count only where the ledger's row was made with this configuration,
+    package version, code digest of nonprehensile_gym and policy-stream rule; a row of 0.2.0 physics
+    is run again under 0.3.0, and the dry run says why."""
+    runs = _fake_runs(tmp_path)
+    argv = ["--budget", "cpu", "--agents", "hacman", "--seeds", "1", "--runs-dir", str(runs), "--no-train",
+            "--ledger-dir", str(tmp_path / "ledger"), "--episodes", "2", "--planner-episodes", "0", "--dry-run"]  # fmt: skip
+    protocol = table1.protocol_episodes({s: learning_names(s) for s in table1.SPLITS}, 2)
+    config = {"env_id": table1.ENV_ID, "object_set": "procedural44", "num_points": 200, "camera_resolution": 128,
+              **table1.reference_code(), "protocol_sha256": table1.digest(protocol)}  # fmt: skip
+    assert set(table1.reference_code()) == {"package_version", "code_sha256", "policy_streams"}
+    splits = {s: {"objects": [r[0] for r in rows], "seeds": [r[1] for r in rows], "success": [0.0] * len(rows),
+                  "distance": [0.1] * len(rows)} for s, rows in protocol.items()}  # fmt: skip
+    (tmp_path / "ledger").mkdir()
+
+    def dry(**changed):
+        row = {"config": {**config, **changed}, "splits": splits}
+        (tmp_path / "ledger" / "table1_cpu.json").write_text(
+            json.dumps({"env_id": table1.ENV_ID, "references": {"scripted_pusher": row}, "runs": []}))
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out):
+            table1.main(argv)
+        return next(line for line in out.getvalue().splitlines() if line.startswith("scripted planar pusher"))
+
+    assert dry() == "scripted planar pusher: 6 episodes, 6 cached in the ledger, 0 to run"
+    version = table1.reference_code()["package_version"]
+    assert dry(package_version="0.1.0") == ("scripted planar pusher: 6 episodes, 0 cached in the ledger, 6 to run (the "
+                                            f"ledger's were made under another package_version 0.1.0 -> {version}: "
+                                            "not reused)")  # fmt: skip
+    assert "0 cached" in dry(code_sha256="0" * 12) and "code_sha256 000000000000 ->" in dry(code_sha256="0" * 12)
+    assert "policy_streams (not recorded) ->" in dry(policy_streams=None)
+    # after a physics change the package version moves, whatever the code digest says
+    import benchmarks.common
+
+    monkeypatch.setattr(benchmarks.common, "package_version", lambda: "0.3.0")
+    assert f"package_version {version} -> 0.3.0" in dry()
+
+
 def learning_names(split: str) -> list[str]:
     from nonprehensile_gym.objects import load_object_set
 
