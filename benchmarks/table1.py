@@ -40,13 +40,18 @@ The protocol, step by step:
    ledger.
 4. References on the same episodes, in this process (or ``--jobs`` worker processes): the scripted
    planar pusher (``nonprehensile_gym.policies.planar_push_policy``, its tie-breaking generator
-   seeded with the episode's seed) and the privileged oracle search planner
-   (``OracleSearchPolicy``, seeded with the episode's seed; it simulates candidate pokes on the
-   true state: an upper reference, not a baseline). The planner's default search costs a few
+   from the episode seed's policy branch, ``nonprehensile_rl.evaluation.policy_streams``, never the
+   env's stream) and the privileged oracle search planner (``OracleSearchPolicy``, seeded from the
+   same branch; it simulates candidate pokes on the true state: an upper reference, not a
+   baseline). The planner's default search costs a few
    seconds for an episode it solves in a few pokes and up to about a minute for one it does not
    (up to 1,920 simulated pokes at 10-25 ms on one core), hours for 600 episodes:
    ``--planner-episodes N`` runs the first N of each split (a balanced prefix: every object in
    turn), and its episodes are cached in the ledger, so a rerun (with more) does not redo them.
+   A cached row (a reference's episodes, a learned model's evaluation) is reused only under the
+   package version, code digest and policy-stream rule that made it (``reference_code``,
+   ``evaluation_code``); otherwise it is run again, or, for a model that is gone, kept labelled
+   with its package version and left out of the comparisons.
 5. The ledger ``<ledger-dir>/table1_<budget>.json`` (``docs/results/`` by default; the smoke budget
    writes under ``--runs-dir`` unless given): per row and split every episode's object, seed,
    success, final distance (m) and final tilt to the goal's up direction (deg), with the pokes,
@@ -55,7 +60,10 @@ The protocol, step by step:
    ``benchmarks/solvability.py``'s definition); the learning curves' series; and the summary
    that is printed and shown on the results page (``scripts/results_page.py``).
 6. The report: success per split with Wilson 95 % intervals in the paper's layout (methods by
-   unseen category, unseen instance, train), seeds pooled, the paper's numbers beside ours,
+   unseen category, unseen instance, train), seeds pooled under one precision, checkpoint rule
+   and package version, and with bootstrap intervals over objects (and seeds); paired
+   comparisons of the rows on their shared episodes (difference with Newcombe's interval, exact
+   McNemar, Holm over the table's comparisons, ``benchmarks/intervals.py``); the paper's numbers beside ours,
    labelled with the paper's budget (200 runs, 200k env steps, PointNet++ on a GPU); success on
    goals that need a face change vs the same face; success per category; the failures (final
    distance of the failed episodes, near misses within twice the success distance, those that
