@@ -31,7 +31,7 @@ import gymnasium as gym
 import numpy as np
 
 import nonprehensile_gym  # noqa: F401  (registers the env ids)
-from nonprehensile_gym.geometry import FACE_CHANGE_ANGLE, rotation_angle, tilt_angle
+from nonprehensile_gym.geometry import FACE_CHANGE_ANGLE, final_tilt_deg, rotation_angle
 from scripts.record_episode import trained_policy
 
 FACE_ANGLE = float(np.degrees(FACE_CHANGE_ANGLE))
@@ -41,7 +41,7 @@ FACE_ANGLE = float(np.degrees(FACE_CHANGE_ANGLE))
 def face_angle(pose, goal_pose) -> float:
     """deg between the up directions of two poses (x, y, z, qw, qx, qy, qz), each in the object's
     frame: how far apart their resting faces are, whatever the yaw."""
-    return float(np.degrees(tilt_angle(np.asarray(pose)[3:7], np.asarray(goal_pose)[3:7])))
+    return final_tilt_deg(pose, goal_pose)
 
 
 def miss_parts(pose, goal_pose) -> tuple[float, float]:

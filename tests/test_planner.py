@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from nonprehensile_gym.env import PoseAlign6DEnv
-from nonprehensile_gym.geometry import tilt_angle
+from nonprehensile_gym.geometry import final_tilt_deg, tilt_angle
 from nonprehensile_gym.policies import OracleSearchPolicy
 
 FAST = {"num_points": 128, "camera_resolution": 64}
@@ -86,6 +86,10 @@ def test_tilt_angle_ignores_yaw_and_sees_a_face_change():
     on_side = np.array([np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0])  # 90 deg about x
     assert tilt_angle(np.array([1.0, 0, 0, 0]), yaw) == pytest.approx(0.0, abs=1e-12)
     assert tilt_angle(np.array([1.0, 0, 0, 0]), on_side) == pytest.approx(np.pi / 2)
+    # the evaluations' final tilt: the same angle of two 7D poses, in degrees, whatever their positions
+    pose = lambda quat: np.concatenate([np.random.default_rng(0).uniform(-0.1, 0.1, 3), quat])
+    assert final_tilt_deg(pose(on_side), pose(yaw)) == pytest.approx(90.0)
+    assert final_tilt_deg(pose(yaw), pose(np.array([1.0, 0, 0, 0]))) == pytest.approx(0.0, abs=1e-9)
 
 
 @pytest.mark.parametrize("kwargs", [{"k": 0}, {"beam": -1}, {"k2": 0}, {"tilt_weight": -1.0},
