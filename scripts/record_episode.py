@@ -76,8 +76,11 @@ def record(
         raise ValueError(f"policy: unknown {policy!r}; valid: {list(POLICIES)} or a .cleanrl_model path")
     env = gym.make(env_id, render_mode="rgb_array", render_size=size, render_poke_fps=fps, include_normals=True,
                    **env_kwargs)  # fmt: skip
-    rng = np.random.default_rng(seed)
-    env.action_space.seed(seed)
+    from nonprehensile_rl.evaluation import policy_streams  # the policy's own branch of the episode seed
+
+    policy_seq = policy_streams(seed)[0]
+    rng = np.random.default_rng(policy_seq)
+    env.action_space.seed(int(policy_seq.generate_state(1)[0]))
     obs, info = env.reset(seed=seed, options=None if obj is None else {"object": obj})
     frames = [env.render()]
     done = False
