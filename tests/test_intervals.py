@@ -34,6 +34,12 @@ def test_mcnemars_p_is_the_exact_binomial_test_of_the_discordant_episodes():
             paired_comparison(*bad)
 
 
+def test_the_paired_interval_is_newcombes_method_10():
+    # Newcombe (1998), Statistics in Medicine 17:2635, Table II, example (a): 36 both, 12 and 2 discordant
+    t = paired_comparison(*_pairs(36, 12, 2, 0))
+    assert (t["diff"], round(t["lo"], 4), round(t["hi"], 4)) == (pytest.approx(0.2), 0.0569, 0.3404)
+
+
 def test_the_paired_interval_covers_the_true_difference_95_percent_of_the_time():
     """Two correlated policies (as rows on the same episodes are) with success 0.12 and 0.08."""
     rng = np.random.default_rng(7)
