@@ -38,7 +38,8 @@ def paired_comparison(first: Sequence[float], second: Sequence[float], confidenc
     both, first_only = int(np.sum((a == 1) & (b == 1))), int(np.sum((a == 1) & (b == 0)))
     second_only, neither = int(np.sum((a == 0) & (b == 1))), int(np.sum((a == 0) & (b == 0)))
     p1, p2 = (both + first_only) / n, (both + second_only) / n
-    (l1, u1), (l2, u2) = wilson_interval(both + first_only, n, confidence), wilson_interval(both + second_only, n, confidence)
+    l1, u1 = wilson_interval(both + first_only, n, confidence)
+    l2, u2 = wilson_interval(both + second_only, n, confidence)
     margins = (both + first_only) * (second_only + neither) * (both + second_only) * (first_only + neither)
     phi = (both * neither - first_only * second_only) / math.sqrt(margins) if margins else 0.0
     d = p1 - p2

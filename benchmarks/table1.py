@@ -506,16 +506,17 @@ def summarise(book: dict) -> dict:
     for key, group in sorted(groups.items(), key=lambda kv: (rank.get(kv[0][0], 99), [str(x) for x in kv[0]])):
         agent, precision, rule, version = key
         group = sorted(group, key=lambda r: r["seed"])
-        keys = kinds[agent]
+        keys = kinds[agent]  # the agent's rows: each says what sets it apart from the others
+        texts = (precision, f"{rule} checkpoints", f"package {version}")
         label = AGENT_NAMES.get(agent, agent) + "".join(
-            f" ({text})" for differs, text in ((len({k[1] for k in keys}) > 1, precision),
-                                               (len({k[2] for k in keys}) > 1, f"{rule} checkpoints"),
-                                               (len({k[3] for k in keys}) > 1, f"package {version}")) if differs)  # fmt: skip
+            f" ({text})" for i, text in enumerate(texts) if len({k[i + 1] for k in keys}) > 1)
         seeds = [r["seed"] for r in group]
         row = summarise_row(label, agent, "learned", [r["splits"] for r in group], book["episodes"], seeds)
         made = [evaluation_of(r.get("evaluation_code")) for r in group]
-        row.update(precision=precision, checkpoint_rule=rule, env_steps=sorted({r.get("env_steps") for r in group}, key=str),
-                   paper=book["paper"]["rows"].get(agent), evaluation=made[0] if len({str(m) for m in made}) == 1 else made,
+        row.update(precision=precision, checkpoint_rule=rule,
+                   env_steps=sorted({r.get("env_steps") for r in group}, key=str),
+                   paper=book["paper"]["rows"].get(agent),
+                   evaluation=made[0] if len({str(m) for m in made}) == 1 else made,
                    per_seed={str(r["seed"]): {c: _rate(r["splits"][c]["success"]) for c in COLUMNS if c in r["splits"]}
                              for r in group})  # fmt: skip
         bootstrap(row, [r["splits"] for r in group])
@@ -535,8 +536,8 @@ def summarise(book: dict) -> dict:
             bootstrap(row, [ref["splits"]])
             rows.append(row)
             if kind == "scripted_pusher":
-                units.append({"label": row["label"], "method": kind, "package_version": row["evaluation"]["package_version"],
-                              "splits": ref["splits"]})  # fmt: skip
+                units.append({"label": row["label"], "method": kind, "splits": ref["splits"],
+                              "package_version": row["evaluation"]["package_version"]})  # fmt: skip
     paired, left_out = paired_comparisons(units, book.get("package_version"))
     statistics = {"bootstrap": BOOTSTRAP, "comparisons": len(paired), "multiplicity": "holm",
                   "left_out_of_comparisons": left_out}  # fmt: skip
@@ -568,14 +569,14 @@ def paired_comparisons(units: list[dict], version: str | None) -> tuple[list[dic
         for first, second in pairs:
             if split not in first["splits"] or split not in second["splits"]:
                 continue
-            a, b = (dict(zip(zip(u["splits"][split]["objects"], u["splits"][split]["seeds"]), u["splits"][split]["success"]))
-                    for u in (first, second))  # fmt: skip
+            a, b = ({(name, seed): ok for name, seed, ok in zip(s["objects"], s["seeds"], s["success"])}
+                    for s in (first["splits"][split], second["splits"][split]))  # fmt: skip
             keys = [k for k in a if k in b]
             if not keys:
                 continue
             test = paired_comparison([a[k] for k in keys], [b[k] for k in keys])
-            out.append({"split": split, "first": first["label"], "second": second["label"],
-                        **{k: round(v, 4) if isinstance(v, float) else v for k, v in test.items()}, "p": _sig(test["p"])})  # fmt: skip
+            test = {k: round(v, 4) if isinstance(v, float) else v for k, v in test.items()} | {"p": _sig(test["p"])}
+            out.append({"split": split, "first": first["label"], "second": second["label"], **test})
     for test, adjusted in zip(out, holm([t["p"] for t in out])):
         test["p_holm"] = _sig(adjusted)
     return out, left_out
