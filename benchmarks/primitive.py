@@ -27,7 +27,9 @@ Also per poke: ``touched`` (a finger touched the object), carry events: ``carry 
 object's lowest surface point > 1 cm above the floor while a finger touches it, during the
 approach and the pushes), ``propped`` (so held up as the retreat begins) and ``carry
 retreat``, the promise (while touched during the retreat, the lowest point is > 1 cm above
-the floor and > 2 mm higher than when the retreat began: the retreat lifted it), the deepest finger-object and object-bin penetrations
+the floor and both it and the centre of mass are > 2 mm higher than when the retreat began:
+the retreat lifted it; a tumbling object's lowest point rises while its centre falls, which
+is no lift), the deepest finger-object and object-bin penetrations
 (``PoseAlignPhysics.contact_penetrations``, sampled every physics step) and the
 largest linear speed of the object's centre of mass (m/s). A row per category, rates over
 the valid pokes (valid and touched over all pokes), maxima over all pokes.
@@ -84,6 +86,7 @@ class _Monitor:
         self.finger_depth = self.floor_depth = self.speed = 0.0
         self.worst_phase = {}  # quantity -> the phase in which its maximum occurred
         self.retreat_start_height = None  # m, lowest surface point above the floor as the retreat began
+        self.retreat_start_com = None  # m, centre-of-mass height as the retreat began
         self.propped = False
 
     def sample(self):
@@ -101,12 +104,16 @@ class _Monitor:
             self.touched = True
         if phase == "retreat" and self.retreat_start_height is None:
             self.retreat_start_height = self.lowest_point()
+            self.retreat_start_com = float(ph.object_position()[2])
             self.propped = touching and self.retreat_start_height > CARRY_HEIGHT
         if touching and phase in ("approach", "push") and self.lowest_point() > CARRY_HEIGHT:
             self.carry["push"] = True
         if touching and phase == "retreat":
             lowest = self.lowest_point()
-            if lowest > CARRY_HEIGHT and lowest > self.retreat_start_height + RETREAT_LIFT:
+            # lifted, not tumbling: a falling object's lowest point can rise as it turns,
+            # so the centre of mass must have risen too
+            if (lowest > CARRY_HEIGHT and lowest > self.retreat_start_height + RETREAT_LIFT
+                    and ph.object_position()[2] > self.retreat_start_com + RETREAT_LIFT):  # fmt: skip
                 self.carry["retreat"] = True
 
     def lowest_point(self) -> float:

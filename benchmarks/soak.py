@@ -4,8 +4,10 @@
     python benchmarks/soak.py --object-sets cube --random-episodes 4 --pusher-episodes 1   # a quick look
 
 For every object of each set (``--object-sets``; a set that is not built or imported is
-skipped and said so) and every scale of ``SCALE_FACTORS``, full environment episodes (random
-start, 6D goal, up to 10 pokes, ending on success or on a diverged simulation):
+skipped and said so) and every scale of ``SCALE_FACTORS``, environment episodes (random
+start, 6D goal; the first ``--max-pokes`` pokes, default 5 of the env's 10, ending earlier on
+success or on a diverged simulation: five pokes already take the object from a settled drop
+through every kind of state a poke leaves, at half the cost of ten):
 
 - ``--random-episodes`` of uniform random pokes: a uniformly random object point of the
   current observation and a motion uniform in [-1, 1]^3 (what an exploring agent does);
@@ -17,7 +19,8 @@ reads the simulation). Per (object, scale) the soak counts:
 - ``diverged``: episodes ended by ``info["physics_error"]`` (the simulation broke);
 - ``carried``: pokes whose retreat lifted the object with the finger (as
   ``benchmarks/primitive.py`` defines it: while touched, its lowest point > 1 cm above the
-  floor and > 2 mm higher than when the retreat began), the invariant the gripper promises;
+  floor, it and the centre of mass > 2 mm higher than when the retreat began), the
+  invariant the gripper promises;
 - ``lifted``: pokes that held the object > 1 cm off the floor during the approach or the
   pushes (a push from below can do that physically; reported, not a bug by itself);
 - ``teleported``: pokes in which the gripper was teleported while a finger touched anything
@@ -26,9 +29,8 @@ reads the simulation). Per (object, scale) the soak counts:
 - the deepest finger-object and object-bin penetration (mm) and the fastest object (m/s) of
   any physics step; ``launched``: pokes with the object faster than 1 m/s.
 
-``--planner-records`` adds the privileged planner's episodes of ``benchmarks/solvability.py
---json`` runs to the ledger's totals (their divergences; the planner's thousands of
-simulated candidate pokes per episode are restored and so unseen here).
+The privileged planner's own episodes (``benchmarks/solvability.py``) report their
+divergences in the solvability table.
 
 Seeds: episode e of family f on object j (index in its set) at scale i of set s uses
 ``SeedSequence([seed, s, j, i, f, e])``, spawned into an environment stream and a policy
@@ -40,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import multiprocessing
 import os
 import sys
@@ -92,7 +93,7 @@ def soak_object(job: tuple) -> list[dict]:
     from nonprehensile_gym.policies import planar_push_policy
     from nonprehensile_gym.task import PoseAlignTask
 
-    set_index, object_set, j, name, random_episodes, pusher_episodes, seed, scales = job
+    set_index, object_set, j, name, random_episodes, pusher_episodes, seed, scales, max_pokes = job
     task = PoseAlignTask(TaskConfig(object_set=object_set, split="all", objects=(name,), include_normals=True))
     rows = []
     for i, scale in enumerate(SCALE_FACTORS):
@@ -109,7 +110,7 @@ def soak_object(job: tuple) -> list[dict]:
                 monitor = _Monitor(physics, task.episode.surface_points)
                 cell["episodes"] += 1
                 try:
-                    for _ in range(MAX_POKES):
+                    for _ in range(max_pokes):
                         if family == "random":
                             location, motion = draw_poke("uniform", policy_rng, task.episode.object_normals)
                             action = {"location": location, "motion": motion.astype(np.float32)}
@@ -142,7 +143,7 @@ def soak_object(job: tuple) -> list[dict]:
 
 
 def _jobs(object_sets: list[str], random_episodes: int, pusher_episodes: int, seed: int,
-          only: list[str] | None, scales: tuple[float, ...]) -> tuple[list[tuple], list[str]]:  # fmt: skip
+          only: list[str] | None, scales: tuple[float, ...], max_pokes: int) -> tuple[list[tuple], list[str]]:  # fmt: skip
     from nonprehensile_gym.objects import load_object_set
     from nonprehensile_gym.objects.library import available_sets
 
@@ -153,7 +154,7 @@ def _jobs(object_sets: list[str], random_episodes: int, pusher_episodes: int, se
             continue
         for j, name in enumerate(load_object_set(object_set).names("all")):
             if only is None or name in only:
-                jobs.append((s, object_set, j, name, random_episodes, pusher_episodes, seed, scales))
+                jobs.append((s, object_set, j, name, random_episodes, pusher_episodes, seed, scales, max_pokes))
     return jobs, skipped
 
 
@@ -169,19 +170,6 @@ def summarize(cells: list[dict], keys: tuple[str, ...]) -> dict[tuple, dict]:
     return dict(out)
 
 
-def planner_totals(paths: list[Path]) -> dict:
-    """Episodes and divergences of solvability runs' ``--json`` records."""
-    episodes = diverged = 0
-    errors = []
-    for path in paths:
-        for r in json.loads(path.read_text())["episodes"]:
-            episodes += 1
-            if r.get("physics_error"):
-                diverged += 1
-                errors.append(f"{r['object']} seed {r['seed']}: {r['physics_error']}")
-    return {"episodes": episodes, "diverged": diverged, "errors": errors}
-
-
 def row_of(label: str, c: dict) -> dict:
     return {"set / family": label, "episodes": f"{c['episodes']:,}", "pokes": f"{c['pokes']:,}",
             "diverged": c["diverged"], "carried": c["carried"], "teleported while touching": c["teleported"],
@@ -195,18 +183,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--object-sets", nargs="+", default=["procedural44", "housekeep44"])
     parser.add_argument("--random-episodes", type=int, default=20, help="per object and scale (default 20)")
     parser.add_argument("--pusher-episodes", type=int, default=3, help="per object and scale (default 3)")
+    parser.add_argument("--max-pokes", type=int, default=5,
+                        help=f"pokes per episode at most (default 5; the env's episodes have {MAX_POKES})")  # fmt: skip
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--jobs", type=int, default=1, help="worker processes")
     parser.add_argument("--objects", nargs="+", default=None, help="only these objects (same episodes)")
     parser.add_argument("--scales", nargs="+", type=float, default=None,
                         help="only these of the scale factors 0.8-1.2 (same episodes; default all)")  # fmt: skip
-    parser.add_argument("--planner-records", nargs="*", type=Path, default=[],
-                        help="solvability.py --json files whose episodes join the totals")  # fmt: skip
     parser.add_argument("--json", type=Path, help="write the ledger here")
     args = parser.parse_args(argv)
-    for name in ("random_episodes", "pusher_episodes", "jobs"):
-        if getattr(args, name) < (1 if name == "jobs" else 0):
-            parser.error(f"--{name.replace('_', '-')}: must be >= {1 if name == 'jobs' else 0}")
+    for name in ("random_episodes", "pusher_episodes", "jobs", "max_pokes"):
+        low = 1 if name in ("jobs", "max_pokes") else 0
+        if getattr(args, name) < low:
+            parser.error(f"--{name.replace('_', '-')}: must be >= {low}, got {getattr(args, name)}")
+    if args.max_pokes > MAX_POKES:
+        parser.error(f"--max-pokes: at most the env's {MAX_POKES}, got {args.max_pokes}")
 
     import nonprehensile_gym
     from nonprehensile_gym.constants import SCALE_FACTORS
@@ -215,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     if not set(scales) <= set(SCALE_FACTORS):
         parser.error(f"--scales: each must be one of {list(SCALE_FACTORS)}, got {list(scales)}")
     jobs, skipped = _jobs(args.object_sets, args.random_episodes, args.pusher_episodes, args.seed, args.objects,
-                          scales)
+                          scales, args.max_pokes)
     for s in skipped:
         print(f"object set {s}: not built or imported here, skipped", file=sys.stderr)
     if not jobs:
@@ -240,7 +231,6 @@ def main(argv: list[str] | None = None) -> int:
     by_family = summarize(cells, ("set", "family"))
     total = summarize(cells, ())[()]
     runs = [row_of(f"{s} {f}", c) for (s, f), c in sorted(by_family.items())] + [row_of("all", total)]
-    planner = planner_totals(args.planner_records)
     errors = [f"{c['set']} {c['object']} x{c['scale']} {c['family']} {m}" for c in cells for m in c.get("errors", [])]
     worst = {k: max(cells, key=lambda c: c[k]) for k in MAXIMA}
     print(f"soak: {total['episodes']:,} episodes, {total['pokes']:,} pokes, {wall / 60:.1f} min wall, "
@@ -251,8 +241,6 @@ def main(argv: list[str] | None = None) -> int:
         print("| " + " | ".join(str(r[c]) for c in columns) + " |")
     for k, c in worst.items():
         print(f"worst {k}: {c[k]:.2f} on {c['set']} {c['object']} x{c['scale']} ({c['family']})")
-    if planner["episodes"]:
-        print(f"planner (solvability records): {planner['episodes']} episodes, {planner['diverged']} diverged")
     for e in errors:
         print("diverged:", e)
     if args.json:
@@ -261,7 +249,8 @@ def main(argv: list[str] | None = None) -> int:
             "title": "The soak: every object and scale, random pokes and the pusher, every physics step watched",
             "command": "python benchmarks/soak.py " + " ".join(argv if argv is not None else sys.argv[1:]),
             "budget": (f"{args.random_episodes} uniform random-poke and {args.pusher_episodes} scripted-pusher "
-                       f"episodes per object and scale ({', '.join(map(str, scales))}), 6D goals, up to 10 pokes; "
+                       f"episodes per object and scale ({', '.join(map(str, scales))}), 6D goals, the first {args.max_pokes} "
+                       f"pokes of each (fewer on success or divergence); "
                        f"{total['episodes']:,} episodes, {total['pokes']:,} pokes, {wall / 60:.0f} min wall "
                        f"with {args.jobs} process(es)"),
             "machine": f"{cpu_name()}, {os.cpu_count()} cores", "precision": "MuJoCo float64",
@@ -270,10 +259,8 @@ def main(argv: list[str] | None = None) -> int:
                       "during a push (physical, e.g. a push from below); penetrations and speed: the worst "
                       "physics step. Worst cells: " + "; ".join(
                           f"{k} {c[k]:.2f} ({c['set']} {c['object']} x{c['scale']}, {c['family']})"
-                          for k, c in worst.items())
-                      + (f". Planner episodes (solvability runs): {planner['episodes']}, "
-                         f"{planner['diverged']} diverged" if planner["episodes"] else "") + "."),
-            "columns": columns, "runs": runs, "errors": errors + planner["errors"], "cells": cells,
+                          for k, c in worst.items()) + "."),
+            "columns": columns, "runs": runs, "errors": errors, "cells": cells,
         }  # fmt: skip
         write_ledger(args.json, book)
     return 0

@@ -13,7 +13,8 @@ Tasks (``--tasks``):
 - ``cube-6d``, ``cube-planar``: the cube (``PoseAlignCube6D-v0``, ``PoseAlignCubePlanar-v0``).
 
 Episodes: for object number j (index order of the set) and repeat e, the episode seed is
-``seed + 1000 * j + e`` (the env's reset seed and the planner's seed); the cube tasks run
+``seed + 1000 * j + e`` (the env's reset seed; the planner draws from that seed's policy branch,
+``nonprehensile_rl.evaluation.policy_streams``, never the env's stream); the cube tasks run
 ``--cube-episodes`` episodes with seeds ``seed + e``. Each episode has at most 10 pokes
 (the registered ids' ``max_episode_steps``) and ends on success (distance < 3 cm).
 
@@ -116,12 +117,14 @@ def run_episode(job: tuple) -> EpisodeRecord:
     """Run the planner on one episode (in a worker: each worker keeps its own envs)."""
     from nonprehensile_gym.geometry import GOAL_FACE_CHANGE_ANGLE, final_tilt_deg, tilt_angle
     from nonprehensile_gym.policies import OracleSearchPolicy
+    from nonprehensile_rl.evaluation import policy_streams
 
     spec, planner_kwargs, camera_resolution, num_points = job
     env = _env(spec, camera_resolution, num_points)
     start = time.perf_counter()
     obs, info = env.reset(seed=spec.seed)
-    policy = OracleSearchPolicy(seed=spec.seed, **planner_kwargs)
+    # the planner's draws come from the episode seed's policy branch, never the env's stream
+    policy = OracleSearchPolicy(seed=policy_streams(spec.seed)[0], **planner_kwargs)
     start_quat, goal_quat = info["object_pose"][3:], info["goal_pose"][3:]
     start_z, goal_z = info["object_pose"][2], info["goal_pose"][2]
     start_distance = info["distance"]

@@ -116,7 +116,7 @@ warnings.filterwarnings("ignore", message=r".*DISPLAY environment variable is mi
 
 from nonprehensile_gym.registration import ENV_IDS, register_envs  # noqa: E402
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 register_envs()
 

@@ -4,10 +4,10 @@ Sequence (fingertip = TCP, n = outward surface normal at the contact point p):
 1. pre-contact: teleport the gripper (in free space) to p + 4 cm n; the poke is invalid
    if the fingers would be in collision there or the point is out of the workspace;
 2. approach: p + 2 cm n, then p (0.25 s each);
-3. push three times, each to (current TCP + 3 cm * motion), 0.5 s each; in the approach
-   and the pushes the setpoint never leads the fingertip by more than ``max_lead`` (1 cm,
-   where the position actuator's force reaches its bound), so a blocked finger presses
-   with the full force but cannot lunge when the object gives way;
+3. push three times, each to (current TCP + 3 cm * motion), 0.5 s each; the setpoint never
+   leads the fingertip by more than ``max_lead`` in the approach (1 cm, where the position
+   actuator's force reaches its bound) and ``push_lead`` in the pushes (3 cm, one push), so
+   a blocked finger presses with the full force but cannot lunge far when the object gives way;
 4. retreat without lifting the object: stop pushing (the setpoint jumps to where the
    fingertip is), then back off in 5 mm steps until the fingers touch nothing, trying in
    turn the contact normal as it has turned with the object, the reverse of the motion,
@@ -42,12 +42,18 @@ MIN_NORMAL_LENGTH = 1e-6
 invalid rather than a NaN teleport."""
 
 MAX_LEAD = MAX_FORCE / POSITION_GAIN
-"""How far (m) the setpoint may run ahead of the fingertip: 1 cm, where the actuator
-reaches its 20 N bound, so a blocked finger presses with the full force but cannot lunge
-when the object gives way (uncapped, it shot up to 9 cm). Measured (docs/design.md, "No lunge"):
-a 3 cm cap lets the planner flip the cube more often (cube 6D 0.75 against 0.50,
-procedural44 6D 0.89 against 0.84) but brings back carry in the retreat (2 of 2,112
-random pokes against 0) and faster impacts; carrying is a correctness bug, so 1 cm."""
+"""How far (m) the setpoint may run ahead of the fingertip in the approach: 1 cm, where the
+actuator reaches its 20 N bound, so a finger that meets the object early presses with the
+full force but cannot lunge into it."""
+
+PUSH_LEAD = 0.03
+"""How far (m) the setpoint may run ahead of the fingertip in the pushes: 3 cm, one push's
+full length (HACMan's controller chases a target up to 3 cm ahead). A blocked finger then
+presses with up to the force bound on every axis, not only along the lead, which is what
+tips a box over its far edge: the privileged planner flips the cube in 0.75 of its greedy
+6D episodes against 0.35 with the 1 cm cap, and no cap at all gives the same 0.75. A freed
+finger can lunge at most this far (about 1.2 m/s at the force bound), not the up to 9 cm
+an uncapped ramp runs ahead (docs/design.md, "The push")."""
 
 SETPOINT_EVERY = 25
 """Physics steps between setpoint updates of a motion ramp (50 ms; the position
@@ -71,7 +77,7 @@ class PokeParams:
     pushes: int = 3
     approach_time: float = 0.25  # s per approach move
     max_lead: float = MAX_LEAD  # m the setpoint may lead the TCP in the approach (full force, no lunge)
-    push_lead: float = MAX_LEAD  # m the setpoint may lead the TCP in the pushes
+    push_lead: float = PUSH_LEAD  # m the setpoint may lead the TCP in the pushes
     push_time: float = 0.5  # s per push
     retreat_step: float = 0.005  # m per back-off step while the fingers still touch something
     retreat_step_time: float = 0.025  # s per back-off step (0.2 m/s)
