@@ -30,7 +30,9 @@ Per episode it records: solved, pokes used, final distance (m), the start's and 
 tilt to the goal (angle between up-vectors in the object frame, deg), whether the goal needs
 a face change (start tilt > 45 deg) and whether the episode made one (start-to-end tilt >
 45 deg; a lying cylinder rolled about its axis counts too), how much higher the goal's
-centre of mass is (a raise onto a higher face), simulated candidate pokes and wall time.
+centre of mass is (a raise onto a higher face), simulated candidate pokes, those of them whose
+simulation diverged (the search drops them; counted, they make the planner a soak of the
+physics from the states it reaches) and wall time.
 ``--json PATH`` writes them all; ``--objects`` runs a subset with the same seeds. The
 header names the exact code and data measured (git HEAD, sha256 of the package sources and
 of the objects' metadata, ``git status``), because the contact model is still changing.
@@ -96,6 +98,7 @@ class EpisodeRecord:
     simulated_pokes: int
     physics_error: str
     wall_s: float
+    diverged_candidates: int = 0  # the planner's simulated candidate pokes that diverged (dropped)
 
 
 _ENVS: dict = {}
@@ -128,10 +131,11 @@ def run_episode(job: tuple) -> EpisodeRecord:
     start_quat, goal_quat = info["object_pose"][3:], info["goal_pose"][3:]
     start_z, goal_z = info["object_pose"][2], info["goal_pose"][2]
     start_distance = info["distance"]
-    simulated, pokes = 0, 0
+    simulated, diverged, pokes = 0, 0, 0
     for pokes in range(1, MAX_POKES + 1):
         action = policy(env, obs)
         simulated += policy.last_search.simulated_pokes
+        diverged += policy.last_search.diverged_pokes
         obs, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:
             break
@@ -146,7 +150,7 @@ def run_episode(job: tuple) -> EpisodeRecord:
         goal_raise_mm=float(1000 * (goal_z - start_z)),
         face_changed=bool(tilt_angle(start_quat, quat) > GOAL_FACE_CHANGE_ANGLE),
         simulated_pokes=simulated, physics_error=str(info.get("physics_error", "")),
-        wall_s=time.perf_counter() - start,
+        wall_s=time.perf_counter() - start, diverged_candidates=diverged,
     )  # fmt: skip
 
 
@@ -285,7 +289,9 @@ def main() -> None:
         records += done
         label = task if task.startswith("cube") else f"{task} ({args.object_set})"
         print(f"\n### {label}: {len(done)} episodes, {time.perf_counter() - start:.0f} s wall, "
-              f"{np.mean([r.simulated_pokes for r in done]):.0f} simulated pokes per episode\n")  # fmt: skip
+              f"{np.mean([r.simulated_pokes for r in done]):.0f} simulated pokes per episode, "
+              f"{sum(r.diverged_candidates for r in done)} of {sum(r.simulated_pokes for r in done)} "
+              f"simulated pokes diverged, {sum(bool(r.physics_error) for r in done)} episodes diverged\n")  # fmt: skip
         print(table(done))
         blocked = [r for r in done if not r.solved]
         if blocked:

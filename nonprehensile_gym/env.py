@@ -44,7 +44,8 @@ class PoseAlign6DEnv(gym.Env):
     The poke: the fingertip is placed at p + 4 cm n (n: outward normal at the contact point p,
     from the ray-cast hit) if that is collision-free and reachable; it approaches via
     p + 2 cm n to p, pushes three times to (current fingertip + 3 cm * motion), 0.5 s each
-    (the setpoint never leads the fingertip by more than 1 cm: full force, no lunge), backs
+    (the setpoint never leads the fingertip by more than 1 cm in the approach and 3 cm, one
+    push, in the pushes: full force, no lunge beyond that), backs
     off without lifting the object until the fingers touch nothing (never teleporting while
     touching; ``info["poke_stuck"]`` if no direction frees them) and leaves; the object
     settles until at rest (linear speed < 5 mm/s and angular speed < 0.05 rad/s for 0.1 s)
@@ -158,6 +159,12 @@ class PoseAlign6DEnv(gym.Env):
     adapter's own.
 
     ## Version History
+    - v0 (package 0.3.0): physics only, so episodes differ from 0.2.0. MuJoCo's implicit
+      integrator (``contact.INTEGRATOR``) instead of semi-implicit Euler, whose explicit
+      gyroscopic term blew up thin light objects spinning fast (the marker at scale 0.8
+      diverged in about 1 of 6 random-poke episodes); the push's setpoint may lead the
+      fingertip by 3 cm (``primitive.PUSH_LEAD``, one push; the approach keeps 1 cm), which
+      lets the finger tip boxes over (the planner's greedy cube flips 0.35 -> 0.75).
     - v0 (package 0.2.0): ``reset(options=...)`` (object, scale, goal, initial pose);
       ``include_normals``; ``success_distance``; ``render_poke_fps``; ``motion`` accepts
       any real numeric (3,) array; the spec states the boundary and physics-error rules;

@@ -155,6 +155,8 @@ class SearchResult:
             ``beam`` is 0), m.
         simulated_pokes: candidate pokes simulated by this search (valid or not).
         valid_pokes: of those, pokes that ran (pre-contact pose free and reachable).
+        diverged_pokes: of the first pokes, those whose simulation diverged (dropped from the
+            search, and counted so that the planner's candidates soak the physics too).
     """
 
     action: dict
@@ -164,6 +166,7 @@ class SearchResult:
     lookahead_score: float
     simulated_pokes: int
     valid_pokes: int
+    diverged_pokes: int = 0
 
 
 class OracleSearchPolicy:
@@ -265,7 +268,7 @@ class OracleSearchPolicy:
         physics, episode = task.physics, task.episode
         root = physics.save_state()
         radius = float(np.linalg.norm(episode.surface_points, axis=1).mean())
-        simulated = valid = 0
+        simulated = valid = diverged = 0
         success = task.config.success_distance
         try:
             here = self._score(task, task.distance(), radius)
@@ -276,6 +279,7 @@ class OracleSearchPolicy:
                 for i, (location, motion, _) in enumerate(batch, start=len(first)):
                     result = task.poke(location, motion.astype(np.float64))
                     simulated += 1
+                    diverged += result.error is not None
                     if result.valid and result.error is None:
                         valid += 1
                         distance = task.distance()
@@ -295,7 +299,7 @@ class OracleSearchPolicy:
                 location, motion, family = first[0]
                 action = {"location": int(location), "motion": motion}
                 self.last_search = SearchResult(action, family, task.distance(), float("inf"), float("inf"),
-                                                simulated, 0)  # fmt: skip
+                                                simulated, 0, diverged)  # fmt: skip
                 return self.last_search
             outcomes.sort(key=lambda o: (o[0], o[2]))
             values = {o[2]: o[0] for o in outcomes}
@@ -310,7 +314,7 @@ class OracleSearchPolicy:
             score, distance, i, _ = min(outcomes, key=lambda o: (values[o[2]], o[0], o[2]))
             location, motion, family = first[i]
             action = {"location": int(location), "motion": motion}
-            self.last_search = SearchResult(action, family, distance, score, values[i], simulated, valid)
+            self.last_search = SearchResult(action, family, distance, score, values[i], simulated, valid, diverged)
             return self.last_search
         finally:
             physics.restore_state(root)

@@ -52,7 +52,7 @@ full length (HACMan's controller chases a target up to 3 cm ahead). A blocked fi
 presses with up to the force bound on every axis, not only along the lead, which is what
 tips a box over its far edge: the privileged planner flips the cube in 0.75 of its greedy
 6D episodes against 0.35 with the 1 cm cap, and no cap at all gives the same 0.75. A freed
-finger can lunge at most this far (about 1.2 m/s at the force bound), not the up to 9 cm
+finger can lunge at most this far (about 1.3 m/s at the force bound), not the up to 9 cm
 an uncapped ramp runs ahead (docs/design.md, "The push")."""
 
 SETPOINT_EVERY = 25

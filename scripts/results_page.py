@@ -132,6 +132,14 @@ def package_versions(books: dict, stems: set[str]) -> str:
     return f"package{'s' if len(versions) > 1 else ''} {', '.join(versions)}"
 
 
+def learning_version(books: dict) -> str:
+    """The package version of the headline's learning ledgers (they must share one)."""
+    versions = {books[f"learning_{t}"]["package_version"] for t in HEADLINE_TASKS if f"learning_{t}" in books}
+    if len(versions) > 1:
+        raise ValueError(f"the headline's learning ledgers mix package versions {sorted(versions)}")
+    return versions.pop() if versions else ""
+
+
 def learning_section(books: dict, env_id: str) -> list[str]:
     runs = learning_runs(books, env_id)
     if not runs:
@@ -299,8 +307,16 @@ def final_section(books: dict, env_id: str) -> list[str]:
 # --- the headline --------------------------------------------------------------------------------------
 
 
-def scripted(books: dict, label: str, column: str = "procedural44") -> str | None:
-    for row in books.get("scripted_baseline", {}).get("runs", []):
+def of_version(books: dict, stem: str, version: str) -> dict:
+    """The ledger ``stem`` as measured on package ``version``: ``stem.json`` when it is of that
+    version, else the superseded ``stem_<version>.json`` kept beside it ({} when neither is)."""
+    book = books.get(stem, {})
+    return book if book.get("package_version") == version else books.get(f"{stem}_{version}", {})
+
+
+def scripted(books: dict, label: str, version: str, column: str = "procedural44") -> str | None:
+    """The scripted pusher's success on the task row starting with ``label``, on package ``version``."""
+    for row in of_version(books, "scripted_baseline", version).get("runs", []):
         if row["task"].startswith(label):
             return row[column].split(" (")[0]
     return None
@@ -347,10 +363,12 @@ def headline(books: dict) -> list[str]:
                      None if p is None else f"{' / '.join(f'{p[s][0] / p[s][1]:.2f}' for s in HEADLINE_SPLITS)} "
                                             f"({len(p['seeds'])})",
                      six.get(agent)])  # fmt: skip
-    unseen = scripted(books, "the same, unseen instances")  # "unseen instance / unseen category"
-    rows.append(["scripted planar pusher", scripted(books, "cube-planar"),
+    # the pusher on the learning runs' physics: a headline row of another package version would not compare
+    version = learning_version(books)
+    unseen = scripted(books, "the same, unseen instances", version)  # "unseen instance / unseen category"
+    rows.append(["scripted planar pusher", scripted(books, "cube-planar", version),
                  None if unseen is None else " / ".join([*unseen.split(" / ")[::-1],
-                                                         scripted(books, "PoseAlignPlanar-v0 as registered")]),
+                                                         scripted(books, "PoseAlignPlanar-v0 as registered", version)]),
                  six.get("scripted_pusher")])  # fmt: skip
     randoms = [books.get(f"learning_{t}", {}).get("random_policy") for t in HEADLINE_TASKS]
     rows.append(["random policy"] + [None if r is None else f"{r['success']:.2f}" for r in randoms] + [None])
@@ -359,7 +377,8 @@ def headline(books: dict) -> list[str]:
     header = ["agent", "`PoseAlignCubePlanar-v0`: success, 200 episodes (seeds)",
               "`PoseAlignPlanar-v0`: unseen category / unseen instance / train, 96 episodes each (seeds)"]
     note = ("Final models after 50k env steps with `--preset cpu`, seeds pooled (95 % Wilson interval on the cube), on "
-            "shared 2-core CPU VMs. The cube and planar columns: bf16, the pusher and the random policy on 100 episodes.")
+            "shared 2-core CPU VMs. The cube and planar columns: bf16, the pusher and the random policy on 100 episodes; "
+            f"physics of package {version}.")
     if book:
         header.append("`PoseAlign6D-v0`, Table 1 protocol: unseen category / unseen instance / train "
                       "(episodes per split, seeds)")
@@ -418,11 +437,14 @@ GROUPS = (
      ("diffsac_invertedpendulum.png",)),
     ("How the planar policies fail", ("face_changes_PoseAlignPlanar-v0", "face_change_misses_PoseAlignPlanar-v0"),
      ("hacman_planar_tape_toppled.png",)),
-    ("Baselines and solvability", ("scripted_baseline", "solvability", "solvability_categories_procedural44"),
+    ("Baselines and solvability", ("scripted_baseline", "solvability", "solvability_categories_procedural44",
+                                   "scripted_baseline_0.2.0", "solvability_0.2.0",
+                                   "solvability_categories_procedural44_0.2.0"),
      ("stand_up.png", "cube_side.png", "cup_righted.png")),
-    ("What a poke can do", ("primitive", "primitive_categories_procedural44"), ()),
-    ("Speed", ("env_speed", "policy_speed_bf16", "policy_speed_fp32", "agent_speed", "network_speed",
-               "object_library"), ()),
+    ("What a poke can do", ("soak", "primitive", "primitive_categories_procedural44", "primitive_0.2.0",
+                            "primitive_categories_procedural44_0.2.0"), ()),
+    ("Speed", ("env_speed", "env_speed_0.2.0", "policy_speed_bf16", "policy_speed_fp32", "agent_speed",
+               "network_speed", "object_library"), ()),
 )
 
 

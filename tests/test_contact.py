@@ -215,3 +215,31 @@ def test_a_blocked_push_does_not_lunge_when_the_object_gives_way(procedural44):
     assert record["lead"] <= params.push_lead + 1e-9
     reach = np.sqrt(2.0 * MAX_FORCE / HAND_MASS * params.push_lead) + depth / params.push_time
     assert record["speed"] <= reach, f"the freed finger lunged at {record['speed']:.2f} m/s (bound {reach:.2f})"
+
+
+@pytest.mark.parametrize("speed", [0.5, 1.0, 2.0])
+def test_an_impact_sinks_less_than_one_timestep_of_travel(procedural44, speed):
+    """The lightest object falls flat onto the floor at ``speed`` (no gravity, every phase of
+    the impact within a step): the deepest penetration is below speed * timestep, the distance
+    it travels in the step before the contact is found, and the contact stops it in that step
+    (a stiffer contact cannot do better; only a shorter step can)."""
+    name, scale = _extreme_objects(procedural44)[0]
+    deepest = 0.0
+    for phase in np.linspace(0.0, 1.0, 5, endpoint=False):
+        task = _scene(name, scale)
+        physics = task.physics
+        model, data = physics.model.ptr, physics.data.ptr
+        gravity = model.opt.gravity.copy()
+        model.opt.gravity[:] = 0.0
+        try:
+            j, q = physics._ids()["object_dof"], physics._ids()["object_qpos"]
+            data.qpos[q + 2] += 0.01 + phase * speed * model.opt.timestep
+            data.qvel[j : j + 6] = (0.0, 0.0, -speed, 0.0, 0.0, 0.0)
+            mujoco.mj_forward(model, data)
+            for _ in range(round(0.02 / speed / model.opt.timestep) + 10):
+                mujoco.mj_step(model, data)
+                deepest = max(deepest, physics.contact_penetrations()[1])
+            assert physics.divergence() is None
+        finally:
+            model.opt.gravity[:] = gravity
+    assert 0.0 < deepest < speed * model.opt.timestep
