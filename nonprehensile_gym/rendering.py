@@ -3,8 +3,8 @@
 Rendering reads the simulation and never changes it: frames come from ``mjv_updateScene``
 on the current data, and the goal ghost is a mocap body whose pose is set at every reset
 whether or not anything is rendered. Needs an OpenGL backend: on a Linux machine without a
-display, importing ``nonprehensile_gym`` (before mujoco) selects EGL, or OSMesa, unless
-``MUJOCO_GL`` is set.
+display the first frame builds the renderer with EGL's context, or OSMesa's, unless
+``MUJOCO_GL`` is set (``opengl``).
 
 Frames are taken by the render camera ``RENDER_VIEW`` (a free camera close to the bin,
 framing its floor), not by the depth cameras of the observation, which rendering never moves.
@@ -12,8 +12,6 @@ framing its floor), not by the depth cameras of the observation, which rendering
 
 from __future__ import annotations
 
-import os
-import sys
 from collections import OrderedDict
 from pathlib import Path
 
@@ -23,6 +21,7 @@ import numpy as np
 from nonprehensile_gym.arena import ARENA_GROUP, BIN_CENTER
 from nonprehensile_gym.gripper import GRIPPER_GROUP, HOME
 from nonprehensile_gym.objects.mjcf import VISUAL_GROUP
+from nonprehensile_gym.opengl import renderer_context
 from nonprehensile_gym.scene import GHOST_BODY, GHOST_GROUP
 
 SHOWN_GROUPS = (ARENA_GROUP, VISUAL_GROUP, GRIPPER_GROUP, GHOST_GROUP)
@@ -52,6 +51,13 @@ out of view there, but the top light would throw its shadow into the bin)."""
 GHOST_LIFT = 0.001
 """The goal ghost is drawn this much (m) nearer the camera than it is: where the object
 reaches its goal, their coincident faces would otherwise flicker in stripes (z-fighting)."""
+
+
+def make_renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
+    """``mujoco.Renderer(model, height, width)``, with EGL's or OSMesa's OpenGL context on a
+    Linux machine without a display where MuJoCo's would be GLFW's (``opengl``)."""
+    with renderer_context(mujoco.Renderer):
+        return mujoco.Renderer(model, height, width)
 
 
 def render_camera(**overrides) -> mujoco.MjvCamera:
@@ -91,8 +97,7 @@ class FrameRenderer:
         model = physics.model.ptr
         key = id(model)
         if key not in self._renderers:
-            _check_gl_backend()
-            self._renderers[key] = mujoco.Renderer(model, self.height, self.width)
+            self._renderers[key] = make_renderer(model, self.height, self.width)
             while len(self._renderers) > self.max_models:
                 self._renderers.popitem(last=False)[1].close()
         self._renderers.move_to_end(key)
@@ -108,21 +113,6 @@ class FrameRenderer:
         for renderer in self._renderers.values():
             renderer.close()
         self._renderers.clear()
-
-
-def _check_gl_backend() -> None:
-    """Raise a RuntimeError that says what to do where MuJoCo's renderer would fail (or abort
-    the process) for want of a display: its OpenGL context is GLFW's on a Linux machine
-    without one. That happens where ``mujoco`` was imported, with ``MUJOCO_GL`` unset, before
-    ``nonprehensile_gym`` could choose EGL or OSMesa."""
-    glfw = getattr(getattr(mujoco, "GLContext", None), "__module__", "").startswith("mujoco.glfw")
-    headless = not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-    if sys.platform.startswith("linux") and headless and glfw:
-        raise RuntimeError(
-            "MuJoCo renders with GLFW, which needs a display, and there is none: mujoco was imported before "
-            "nonprehensile_gym with MUJOCO_GL unset (or with MUJOCO_GL=glfw). Import nonprehensile_gym first "
-            "(it then picks EGL or OSMesa), or set MUJOCO_GL=egl (or osmesa) before starting Python."
-        )
 
 
 def _lift_ghost(scene: mujoco.MjvScene, ghost: int) -> None:

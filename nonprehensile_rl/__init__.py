@@ -15,4 +15,13 @@ import ``cleanrl_utils``:
 
 The algorithms (Args, actor and critic heads, update equations, training loop) stay in the agent
 files. Requires torch (the project's ``agents`` extra).
+
+This is the library of programs (agents, benchmarks, experiments), not of environments: importing
+it, before MuJoCo, sets ``MUJOCO_GL`` to EGL or OSMesa on a Linux machine without a display where
+it is unset (``nonprehensile_gym.opengl.prefer_headless_gl``), silently, so that their runs render
+and dm_control's GLFW probe does not warn. ``nonprehensile_gym`` itself changes nothing at import.
 """
+
+from nonprehensile_gym.opengl import prefer_headless_gl
+
+prefer_headless_gl()

@@ -5,7 +5,7 @@ pose, the visual mesh beside its CoACD parts, labelled with name, split and part
     python scripts/contact_sheet.py housekeep44 runs/housekeep44.png
 
 Needs an OpenGL backend for MuJoCo's renderer: on a Linux machine without a display,
-importing ``nonprehensile_gym`` picks EGL or OSMesa unless ``MUJOCO_GL`` is set (on Debian
+the renderer uses EGL or OSMesa unless ``MUJOCO_GL`` is set (on Debian
 ``apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri``).
 """
 
@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import nonprehensile_gym  # noqa: F401  (first: it picks the OpenGL backend that mujoco reads at import)
+import nonprehensile_rl  # noqa: F401  (first: a program's OpenGL backend, which mujoco reads at import)
 
 # isort: split
 import mujoco
@@ -24,6 +24,7 @@ from PIL import Image, ImageDraw
 
 from nonprehensile_gym.objects import ObjectAsset, load_object_set
 from nonprehensile_gym.objects.mjcf import object_fragment
+from nonprehensile_gym.rendering import make_renderer
 
 SPLIT_COLOURS = {"train": (70, 120, 200), "unseen_instance": (60, 160, 90), "unseen_category": (200, 110, 50)}
 PALETTE = np.array([[0.9, 0.3, 0.3], [0.3, 0.7, 0.3], [0.3, 0.4, 0.9], [0.9, 0.7, 0.2],
@@ -59,7 +60,7 @@ def render(asset: ObjectAsset, size: int) -> np.ndarray:
     camera.distance, camera.azimuth, camera.elevation = 0.3, 90.0, -28.0
     option = mujoco.MjvOption()
     option.geomgroup[:] = (1, 1, 0, 0, 0, 0)
-    with mujoco.Renderer(model, size, 2 * size) as renderer:
+    with make_renderer(model, size, 2 * size) as renderer:
         renderer.update_scene(data, camera, option)
         return renderer.render()
 

@@ -7,7 +7,7 @@
         --split unseen_category --object tape_00 --seed 100000 --out tape.gif
 
 On a Linux machine without a display, rendering uses EGL (or OSMesa) unless ``MUJOCO_GL``
-says otherwise (``nonprehensile_gym`` chooses it when imported).
+says otherwise (``nonprehensile_rl``, imported first, chooses it before MuJoCo is imported).
 
 Frames: the scene after reset, then for each step the frames rendered DURING the poke
 (``render_poke_fps`` frames per simulated second: approach, pushes, retreat, settling),
@@ -27,7 +27,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-import nonprehensile_gym  # noqa: F401  (registers the ids)
+import nonprehensile_rl  # noqa: F401  (a program's OpenGL backend, chosen before MuJoCo is imported)
 from nonprehensile_gym.policies import planar_push_policy
 from nonprehensile_gym.rendering import DEFAULT_SIZE, save_video, video_frame_count
 

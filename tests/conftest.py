@@ -62,9 +62,11 @@ def gl_available():
     """Skip unless MuJoCo can open an OpenGL context (EGL/OSMesa on a headless machine)."""
     import mujoco
 
+    from nonprehensile_gym.rendering import make_renderer
+
     try:
         model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='.1'/></worldbody></mujoco>")
-        with mujoco.Renderer(model, 8, 8) as renderer:
+        with make_renderer(model, 8, 8) as renderer:
             renderer.update_scene(mujoco.MjData(model))
             renderer.render()
     except Exception as e:  # any backend failure means: no rendering here

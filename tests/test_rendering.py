@@ -1,11 +1,11 @@
-"""Rendering: headless by default (EGL, or OSMesa, chosen at import where there is no display),
+"""Rendering: headless by default (EGL, or OSMesa, chosen at the first frame where there is no display),
 a hand that is drawn only (the physics of every episode unchanged, bit for bit), a render
 camera that frames the bin, and an episode recorder that writes the frames it reports."""
 
 from __future__ import annotations
 
 import hashlib
-import logging
+import json
 import os
 import re
 import subprocess
@@ -19,11 +19,17 @@ import pytest
 from dm_control import mjcf
 
 import nonprehensile_gym
-from nonprehensile_gym import scene
+from nonprehensile_gym import opengl, scene
 from nonprehensile_gym.arena import BIN_CENTER, BIN_SIZE, CAMERAS, bin_arena
 from nonprehensile_gym.gripper import FINGER_GEOMS, GRIPPER_GROUP, HOME, gripper
 from nonprehensile_gym.objects import load_object_set
-from nonprehensile_gym.rendering import SHOWN_GROUPS, FrameRenderer, render_camera, video_frame_count
+from nonprehensile_gym.rendering import (
+    SHOWN_GROUPS,
+    FrameRenderer,
+    make_renderer,
+    render_camera,
+    video_frame_count,
+)
 from nonprehensile_gym.task import WALL_MARGIN
 
 REPO = Path(__file__).resolve().parents[1]
@@ -47,14 +53,45 @@ def run_python(code: str, env: dict, *args: str) -> subprocess.CompletedProcess:
 
 
 # ---------------------------------------------------------------------- the OpenGL backend
+SILENT_IMPORT = """
+import io, json, logging, os, sys, warnings
+import gymnasium  # the registry's own import sets warning filters of its own
+before = dict(filters=[str(f) for f in warnings.filters], environ=dict(os.environ),
+              handlers=[str(h) for h in logging.getLogger().handlers], level=logging.getLogger().level)
+out, err = sys.stdout, sys.stderr
+sys.stdout, sys.stderr = io.StringIO(), io.StringIO()
+import nonprehensile_gym
+printed = sys.stdout.getvalue() + sys.stderr.getvalue()
+sys.stdout, sys.stderr = out, err
+after = dict(filters=[str(f) for f in warnings.filters], environ=dict(os.environ),
+             handlers=[str(h) for h in logging.getLogger().handlers], level=logging.getLogger().level)
+print(json.dumps(dict(printed=printed, same=before == after, ids=len(nonprehensile_gym.ENV_IDS),
+                      registered=all(i in __import__("gymnasium").registry for i in nonprehensile_gym.ENV_IDS),
+                      mujoco="mujoco" in sys.modules)))
+"""
+
+
+@pytest.mark.parametrize("variables", [{}, {"MUJOCO_GL": "egl"}, {"DISPLAY": ":0"}])
+def test_importing_the_package_prints_nothing_and_changes_nothing_but_the_registry(variables):
+    """A fresh interpreter with Gymnasium imported: ``import nonprehensile_gym`` writes nothing,
+    leaves the warning filters, the environment variables and the root logger as they were,
+    registers every id and imports no simulator."""
+    out = run_python(SILENT_IMPORT, headless_env(**variables))
+    assert out.returncode == 0 and out.stderr == "", out.stderr[-3000:]
+    said = json.loads(out.stdout)
+    assert said == {"printed": "", "same": True, "ids": len(nonprehensile_gym.ENV_IDS), "registered": True,
+                    "mujoco": False}
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the headless default is Linux's")
 def test_check_env_with_rendering_passes_headless_for_every_id(gl_available):
-    """A fresh interpreter with no MUJOCO_GL, PYOPENGL_PLATFORM or display: importing the package
-    picks a headless backend (saying so in one line), and every id passes Gymnasium's checker,
-    rendering included."""
+    """A fresh interpreter with no MUJOCO_GL, PYOPENGL_PLATFORM or display: every id passes
+    Gymnasium's checker, rendering included; the first frame picks a headless backend and says so
+    once (logging, INFO); MUJOCO_GL stays unset."""
     code = (
-        "import os\n"
+        "import logging, os\n"
+        "logging.basicConfig(level=logging.INFO, format='%(name)s %(message)s')\n"
         "import gymnasium as gym\n"
         "from gymnasium.utils.env_checker import check_env\n"
         "import nonprehensile_gym\n"
@@ -65,59 +102,71 @@ def test_check_env_with_rendering_passes_headless_for_every_id(gl_available):
         "    frame = env.render()\n"
         "    assert frame.shape == (48, 64, 3) and frame.std() > 0, env_id\n"
         "    env.close()\n"
-        "print(os.environ['MUJOCO_GL'], os.environ['PYOPENGL_PLATFORM'], nonprehensile_gym.HEADLESS_GL)\n"
+        "print(os.environ.get('MUJOCO_GL'))\n"
     )
     out = run_python(code, headless_env())
     assert out.returncode == 0, out.stderr[-3000:]
-    backend = out.stdout.split()[-3:]
-    assert backend[0] in ("egl", "osmesa") and backend == [backend[0]] * 3
-    said = [line for line in out.stderr.splitlines() if line.startswith("nonprehensile_gym:")]
-    assert len(said) == 1 and f"MUJOCO_GL={backend[0]}" in said[0]
+    assert out.stdout.split()[-1] == "None"
+    said = [line for line in out.stderr.splitlines() if line.startswith("nonprehensile_gym ")]
+    assert len(said) == 1 and re.search(r"rendering with (EGL|OSMESA)$", said[0]), said
 
 
 @pytest.mark.parametrize("value", ["osmesa", "glfw", "disable"])
 def test_an_explicit_mujoco_gl_is_kept(value):
     code = (
-        "import os, nonprehensile_gym\n"
-        "print(os.environ['MUJOCO_GL'], os.environ.get('PYOPENGL_PLATFORM'), nonprehensile_gym.HEADLESS_GL)\n"
+        "import os, nonprehensile_gym, nonprehensile_rl\n"
+        "print(os.environ['MUJOCO_GL'], os.environ.get('PYOPENGL_PLATFORM'))\n"
     )
     out = run_python(code, headless_env(MUJOCO_GL=value))
     assert out.returncode == 0, out.stderr[-3000:]
-    assert out.stdout.split() == [value, "None", "None"]
-    assert "nonprehensile_gym:" not in out.stderr
+    assert out.stdout.split() == [value, "None"]
+    assert out.stderr == ""
 
 
-def _choose(monkeypatch, usable=("egl", "osmesa"), platform="linux", **variables) -> tuple:
-    """(backend chosen, MUJOCO_GL, PYOPENGL_PLATFORM) of the import-time choice, with these
-    variables set (the others unset) and these backends usable."""
+def test_a_program_starts_mujoco_headless_and_quietly():
+    """``nonprehensile_rl`` (the programs' library) sets MUJOCO_GL before MuJoCo is imported, so that
+    dm_control's GLFW probe neither runs nor warns; an agent's --help prints its usage only."""
+    code = "import os, nonprehensile_rl, dm_control.mjcf; print(os.environ.get('MUJOCO_GL'))"
+    out = run_python(code, headless_env())
+    assert out.returncode == 0 and out.stderr == "", out.stderr[-3000:]
+    assert out.stdout.split() in (["egl"], ["osmesa"], ["None"])
+    out = run_python("", headless_env(), "agents/hysac.py", "--help")
+    assert out.returncode == 0 and out.stderr == "", out.stderr[-3000:]
+
+
+def _choose(monkeypatch, usable=("egl", "osmesa"), platform="linux", context="mujoco.glfw", **variables):
+    """The backend rendering chooses for MuJoCo's context module ``context``, with these variables
+    set (the others unset) and these backends usable; the RuntimeError's message where it refuses."""
     for name in GL_VARIABLES:
         monkeypatch.delenv(name, raising=False)
     for name, value in variables.items():
         monkeypatch.setenv(name, value)
     monkeypatch.setattr(sys, "platform", platform)
-    monkeypatch.setattr(nonprehensile_gym, "_usable", lambda backend: backend in usable)
-    chosen = nonprehensile_gym._choose_headless_gl()
-    return chosen, os.environ.get("MUJOCO_GL"), os.environ.get("PYOPENGL_PLATFORM")
+    monkeypatch.setattr(opengl, "_usable", lambda backend: backend in usable)
+    before = dict(os.environ)
+    try:
+        chosen = opengl.headless_backend(context)
+    except RuntimeError as e:
+        chosen = str(e)
+    assert dict(os.environ) == before  # the choice changes no variable
+    return chosen
 
 
-def test_the_backend_choice(monkeypatch, caplog):
-    caplog.set_level(logging.WARNING, logger="nonprehensile_gym")
-    assert _choose(monkeypatch) == ("egl", "egl", "egl")
-    assert _choose(monkeypatch, usable=("osmesa",)) == ("osmesa", "osmesa", "osmesa")  # EGL cannot be loaded
-    assert _choose(monkeypatch, PYOPENGL_PLATFORM="osmesa") == ("osmesa", "osmesa", "osmesa")  # the two agree
-    assert _choose(monkeypatch, MUJOCO_GL=" ") == ("egl", "egl", "egl")  # blank is unset
-    assert len(caplog.records) == 4 and all("MUJOCO_GL is unset" in r.getMessage() for r in caplog.records)
-    caplog.clear()
-    # left alone: the user's choice, a display, macOS and Windows, a PyOpenGL platform for a display
-    assert _choose(monkeypatch, MUJOCO_GL="egl", PYOPENGL_PLATFORM="x11") == (None, "egl", "x11")
-    assert _choose(monkeypatch, DISPLAY=":0") == (None, None, None)
-    assert _choose(monkeypatch, WAYLAND_DISPLAY="wayland-0") == (None, None, None)
-    assert _choose(monkeypatch, platform="darwin") == (None, None, None)
-    assert _choose(monkeypatch, platform="win32") == (None, None, None)
-    assert _choose(monkeypatch, PYOPENGL_PLATFORM="x11") == (None, None, "x11")
-    assert not caplog.records
-    assert _choose(monkeypatch, usable=()) == (None, None, None)  # nothing usable: said, nothing set
-    assert len(caplog.records) == 1 and "rendering will fail" in caplog.records[0].getMessage()
+def test_the_backend_choice(monkeypatch):
+    assert _choose(monkeypatch) == "egl"
+    assert _choose(monkeypatch, usable=("osmesa",)) == "osmesa"  # EGL cannot be loaded
+    assert _choose(monkeypatch, PYOPENGL_PLATFORM="osmesa") == "osmesa"  # the two agree
+    assert _choose(monkeypatch, MUJOCO_GL=" ") == "egl"  # blank is unset
+    # MuJoCo's choice stands: another context (MUJOCO_GL=egl), a display, macOS and Windows
+    assert _choose(monkeypatch, context="mujoco.egl", MUJOCO_GL="egl") is None
+    assert _choose(monkeypatch, DISPLAY=":0") is None
+    assert _choose(monkeypatch, WAYLAND_DISPLAY="wayland-0") is None
+    assert _choose(monkeypatch, platform="darwin") is None
+    assert _choose(monkeypatch, platform="win32") is None
+    # GLFW without a display that cannot be replaced: the reason and the fix
+    assert "MUJOCO_GL=glfw renders with GLFW" in _choose(monkeypatch, MUJOCO_GL="glfw")
+    assert "PYOPENGL_PLATFORM=x11 needs a display" in _choose(monkeypatch, PYOPENGL_PLATFORM="x11")
+    assert "no usable egl or osmesa library" in _choose(monkeypatch, usable=())
 
 
 # ---------------------------------------------------------------------- the hand is drawn only
@@ -228,7 +277,7 @@ class _Segmenter:
 
     def __init__(self, physics, size=(360, 480)):
         self.physics = physics
-        self.renderer = mujoco.Renderer(physics.model.ptr, *size)
+        self.renderer = make_renderer(physics.model.ptr, *size)
         self.renderer.enable_segmentation_rendering()
         self.option = mujoco.MjvOption()
         self.option.geomgroup[:] = [int(g in SHOWN_GROUPS and g != scene.GHOST_GROUP) for g in range(6)]
