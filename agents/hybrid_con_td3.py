@@ -23,7 +23,6 @@ from __future__ import annotations
 import copy
 import os
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 import torch
@@ -43,34 +42,18 @@ class Args(RunArgs):
     """the name of this experiment"""
 
     # Algorithm specific arguments
-    env_id: str = "PoseAlign6D-v0"
-    """the id of the environment"""
-    total_timesteps: int = 200_000
-    """total env steps of the experiment (all envs together)"""
-    num_envs: int = 1
-    """the number of parallel envs (AsyncVectorEnv when > 1)"""
-    buffer_size: int = 1_000_000
-    """the replay memory buffer size, transitions (shrunk with a message if it cannot fit in RAM)"""
     gamma: float = 0.99
     """the discount factor gamma"""
     tau: float = 0.005
     """target smoothing coefficient"""
-    batch_size: int = 64
-    """the batch size of sample from the replay memory"""
-    learning_starts: int = 10_000
-    """env steps of uniformly random actions before learning starts"""
     policy_lr: float = 1e-4
     """the learning rate of the policy network optimizer"""
     q_lr: float = 1e-4
     """the learning rate of the Q network optimizer"""
-    utd: float = 2.0
-    """gradient updates per env transition"""
     policy_frequency: int = 4
     """the frequency of training the policy (delayed), in critic updates"""
     target_network_frequency: int = 4
     """the frequency of updates for the target networks, in critic updates"""
-    net: Literal["paper", "small", "tiny"] = "paper"
-    """network preset: paper (PointNet++, 128-d), small (a quarter of the widths), tiny (PointNet)"""
     temperature: float = 0.1
     """T of the location distribution softmax(Q1 / T)"""
     location_weight_grad: bool = False

@@ -19,9 +19,29 @@ import tyro
 
 @dataclass
 class RunArgs:
-    """The arguments of a run that no algorithm changes: seeding, tracking, the observation, the
-    evaluation and checkpoint schedule, the learner's threads and precision."""
+    """Every argument ``Run`` reads (the contract between an agent and the library): the task and
+    its schedule, the network, seeding, tracking, the observation, the evaluation and checkpoint
+    schedule, the learner's threads and precision. An agent's ``Args`` adds its algorithm's
+    arguments and may change these defaults; a preset sets only these fields (tests/test_cli.py)."""
 
+    exp_name: str = "run"
+    """the name of this experiment (an agent's: its file name)"""
+    env_id: str = "PoseAlign6D-v0"
+    """the id of the environment (one of nonprehensile_gym.ENV_IDS)"""
+    total_timesteps: int = 200_000
+    """total env steps of the experiment (all envs together)"""
+    num_envs: int = 1
+    """the number of parallel envs (AsyncVectorEnv when > 1)"""
+    buffer_size: int = 1_000_000
+    """the replay memory buffer size, transitions (shrunk with a message if it cannot fit in RAM)"""
+    batch_size: int = 64
+    """the batch size of sample from the replay memory"""
+    learning_starts: int = 10_000
+    """env steps of uniformly random actions before learning starts"""
+    utd: float = 2.0
+    """gradient updates per env transition"""
+    net: Literal["paper", "small", "tiny"] = "paper"
+    """network preset: paper (PointNet++, 128-d), small (a quarter of the widths), tiny (PointNet)"""
     seed: int = 1
     """seed of the experiment"""
     torch_deterministic: bool = True

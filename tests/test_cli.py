@@ -126,3 +126,54 @@ def test_saved_arguments_are_the_defaults_of_load_model_and_resume(name, tmp_pat
     args = parse_args(agent.Args, ["--load-model", str(path), "--preset", "paper"])  # the saved values stay
     assert (args.preset, args.net, args.num_points) == (saved.preset, "tiny", 48)
     assert parse_args(agent.Args, ["--net", "small"]).num_points == agent.Args().num_points  # nothing saved
+
+
+# ---------------------------------------------------------------------- the agent contract
+LIBRARY_READERS = {  # module -> the functions of it that Run hands its arguments to (None: all of it)
+    "nonprehensile_rl/run.py": None,
+    "nonprehensile_rl/envs.py": None,
+    "nonprehensile_rl/evaluation.py": None,
+    "nonprehensile_rl/buffer.py": {"fit_buffer_size"},
+}
+
+
+def _argument_reads(path: Path, functions: set[str] | None) -> set[str]:
+    """Attributes read of ``args`` or ``self.args`` in a module (or in the named functions of it)."""
+    import ast
+
+    tree = ast.parse(path.read_text())
+    roots = [n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef) and n.name in functions] if functions else [tree]
+    reads = set()
+    for root in roots:
+        for node in ast.walk(root):
+            if isinstance(node, ast.Attribute) and isinstance(node.ctx, ast.Load):
+                owner = node.value
+                if (isinstance(owner, ast.Name) and owner.id == "args") or (
+                    isinstance(owner, ast.Attribute) and owner.attr == "args"
+                    and isinstance(owner.value, ast.Name) and owner.value.id == "self"
+                ):
+                    reads.add(node.attr)
+    return reads
+
+
+def test_run_args_declare_every_field_the_library_reads_and_every_field_a_preset_sets():
+    from nonprehensile_rl.cli import PRESETS, RunArgs
+
+    declared = {f.name for f in dataclasses.fields(RunArgs)}
+    root = Path(__file__).resolve().parents[1]
+    for module, functions in LIBRARY_READERS.items():
+        reads = _argument_reads(root / module, functions)
+        assert reads, module  # the scan sees the arguments read there
+        assert reads <= declared, f"{module} reads arguments RunArgs does not declare: {sorted(reads - declared)}"
+    for preset, values in PRESETS.items():
+        assert set(values) <= declared, f"preset {preset} sets undeclared fields: {sorted(set(values) - declared)}"
+
+
+@pytest.mark.parametrize("name", HYBRID_AGENTS)
+def test_an_agent_runs_on_run_args_with_its_algorithm_arguments_only(name):
+    """An agent's Args declares its algorithm's arguments and its name; the run's are RunArgs'."""
+    from nonprehensile_rl.cli import RunArgs
+
+    agent, base = load_agent(name), {f.name for f in dataclasses.fields(RunArgs)}
+    again = [k for k in agent.Args.__annotations__ if k in base and k != "exp_name"]
+    assert not again, f"{name} declares RunArgs' fields again: {again}"
