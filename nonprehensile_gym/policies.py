@@ -76,13 +76,21 @@ def planar_push_policy(obs: dict, rng: np.random.Generator | None = None, oversh
     return {"location": location, "motion": motion.astype(np.float32)}
 
 
+POLICY_STREAM = 1
+"""The spawn key of an episode seed's policy branch (the env draws from the seed itself)."""
+
+
 def evaluate(env, policy, episodes: int, seed: int) -> dict:
     """Run ``policy(obs, rng)`` for ``episodes`` episodes (seeds ``seed``, ``seed + 1``, ...)
     of a Gymnasium env made by ``gymnasium.make`` (TimeLimit-wrapped). Returns success
-    rate, mean final distance (m) and mean steps."""
-    rng = np.random.default_rng(seed)
+    rate, mean final distance (m) and mean steps.
+
+    Episode ``k``'s ``rng`` is the policy branch of its reset seed,
+    ``SeedSequence(seed + k, spawn_key=(POLICY_STREAM, 0))`` (the numpy stream of
+    ``nonprehensile_rl.evaluation.policy_streams``), never the env's own stream."""
     successes, distances, steps = [], [], []
     for k in range(episodes):
+        rng = np.random.default_rng(np.random.SeedSequence(seed + k, spawn_key=(POLICY_STREAM, 0)))
         obs, info = env.reset(seed=seed + k)
         done, t = False, 0
         while not done:

@@ -419,7 +419,9 @@ def table1_section(books: dict) -> tuple[list[str], set[str]]:
 
 
 def generic_section(stem: str, book: dict) -> list[str]:
-    out = [f"### {book['title']}", "",
+    superseded = stem.endswith(f"_{book['package_version']}")  # kept beside a newer measurement of its stem
+    title = f"{book['title']} (package {book['package_version']}, superseded)" if superseded else book["title"]
+    out = [f"### {title}", "",
            f"`{book['command']}`", "",
            f"Budget: {book['budget']}. Machine: {book['machine']}. Precision: {book['precision']}. "
            f"Physics: package {book['package_version']}. Ledger: `{stem}.json`.", ""]  # fmt: skip

@@ -96,3 +96,22 @@ def test_the_references_draw_from_the_policy_branch(monkeypatch):
     branch = np.random.default_rng(policy_streams(seed)[0]).bit_generator.state["state"]["state"]
     assert seen == {"pusher": branch, "planner": branch}
     assert branch != np.random.default_rng(seed).bit_generator.state["state"]["state"]
+
+
+def test_the_scripted_evaluation_draws_from_each_episodes_policy_branch(monkeypatch):
+    """nonprehensile_gym.policies.evaluate hands episode k's policy the numpy stream of
+    policy_streams(seed + k), never a generator seeded like the env."""
+    from nonprehensile_gym import policies
+
+    seen = []
+
+    def policy(obs, rng):
+        seen.append(rng.bit_generator.state["state"]["state"])
+        return {"location": 0, "motion": np.zeros(3, np.float32)}
+
+    env = gym.make("PoseAlignCubePlanar-v0", max_episode_steps=1)
+    policies.evaluate(env, policy, episodes=2, seed=7)
+    expected = [np.random.default_rng(policy_streams(7 + k)[0]).bit_generator.state["state"]["state"]
+                for k in range(2)]  # fmt: skip
+    assert seen == expected
+    assert seen[0] != np.random.default_rng(7).bit_generator.state["state"]["state"]
