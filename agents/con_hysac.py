@@ -38,7 +38,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from nonprehensile_rl.blocks import Mish, SinusoidalPosEmb
-from nonprehensile_rl.cli import RunArgs, parse_args
+from nonprehensile_rl.cli import RunArgs, main
 from nonprehensile_rl.envs import to_tensor
 from nonprehensile_rl.pointnet import Backbone, Head, cloud_geometry
 from nonprehensile_rl.run import Run
@@ -63,7 +63,7 @@ class Args(RunArgs):
     target_network_frequency: int = 1
     """the frequency of updates for the target networks, in critic updates"""
     alpha_loc: float = 0.01
-    """initial (or fixed) temperature of the location entropy; alpha H ~ 0.05 per step, below the rewards' 0.1-0.3"""
+    """initial (or, without autotune, fixed) temperature of the location entropy"""
     alpha_m: float = 0.01
     """initial (or, without autotune, fixed) temperature of the motion entropy"""
     autotune: bool = True
@@ -81,7 +81,7 @@ class Args(RunArgs):
     actor_grad_clip: float = 1.0
     """max gradient norm of the actor (as agents/diff_hysac.py; 0: no clip)"""
     motion_entropy: Literal["path", "last_step"] = "last_step"
-    """the motion entropy estimate: last_step (the last step's Gaussian with the tanh Jacobian: a lower bound on the executed motion's entropy; the default, as on the cube it keeps alpha_m and the executed motion on target at no cost in success) or path (the paper's: the sampler's path log-likelihood / n); docs/agents.md"""
+    """the motion entropy estimate: last_step (the last step's log-density with the tanh Jacobian) or path (the paper's: the sampler's path log-likelihood / n); docs/agents.md compares them"""
 
 
 # ----------------------------------------------------------------------------------- networks
@@ -454,4 +454,4 @@ def train(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    train(parse_args(Args))
+    main(train, Args)

@@ -37,7 +37,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from nonprehensile_rl.blocks import Mish, SinusoidalPosEmb
-from nonprehensile_rl.cli import RunArgs, parse_args
+from nonprehensile_rl.cli import RunArgs, main
 from nonprehensile_rl.envs import to_tensor
 from nonprehensile_rl.pointnet import Backbone, Head, cloud_geometry
 from nonprehensile_rl.run import Run
@@ -62,7 +62,7 @@ class Args(RunArgs):
     target_network_frequency: int = 1
     """the frequency of updates for the target networks, in critic updates"""
     alpha_loc: float = 0.01
-    """initial (or fixed) temperature of the location entropy; alpha H ~ 0.05 per step, below the rewards' 0.1-0.3"""
+    """initial (or, without autotune, fixed) temperature of the location entropy"""
     alpha_m: float = 0.01
     """initial (or, without autotune, fixed) temperature of the motion entropy"""
     autotune: bool = True
@@ -76,11 +76,11 @@ class Args(RunArgs):
     diffusion_steps: int = 5
     """K, the number of denoising steps of the motion chain (Diffusion-QL and QSM use 5 with the VP schedule)"""
     min_std: float = 0.05
-    """floor of every std that enters a log-prob (DPPO: 0.1; below 0.089 so that the target -|A| stays reachable: at the floor a step has entropy log(2 pi e)/2 + log(min_std) per dimension)"""
+    """floor of every std that enters a log-prob; below 0.089, so that the target entropy -|A| stays reachable (docs/agents.md)"""
     actor_grad_clip: float = 1.0
     """max gradient norm of the actor (Diffusion-QL): K chained steps amplify gradients (0: no clip)"""
     motion_entropy: Literal["path", "last_step"] = "last_step"
-    """the motion entropy estimate: last_step (the last denoising step's Gaussian with the tanh Jacobian: a lower bound on the executed motion's entropy; the default, as on the cube it keeps alpha_m and the executed motion on target where path lets both collapse, at a success the two seeds cannot tell apart) or path (the paper's: the chain's log-likelihood / K); docs/agents.md"""
+    """the motion entropy estimate: last_step (the last denoising step's log-density with the tanh Jacobian) or path (the paper's: the chain's log-likelihood / K); docs/agents.md compares them"""
 
 
 # ----------------------------------------------------------------------------------- networks
@@ -477,4 +477,4 @@ def train(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    train(parse_args(Args))
+    main(train, Args)

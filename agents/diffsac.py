@@ -99,8 +99,8 @@ class Args:
     """evaluate the deterministic policy every this many env steps (0: only at the end)"""
     eval_episodes: int = 10
     """episodes per evaluation (fixed seeds 100000, 100001, ...)"""
-    save_model: bool = False
-    """whether to save the final model into `runs/{run_name}/{exp_name}.cleanrl_model`"""
+    save_model: bool = True
+    """save the final model into `runs/{run_name}/{exp_name}.cleanrl_model` (--no-save-model: do not)"""
     checkpoint_every: int = 0
     """write a resumable checkpoint `runs/{run_name}/checkpoint.pt` every this many env steps (0: never)"""
     resume: str | None = None

@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from nonprehensile_rl.cli import RunArgs, parse_args
+from nonprehensile_rl.cli import RunArgs, main
 from nonprehensile_rl.envs import to_tensor
 from nonprehensile_rl.pointnet import Backbone, Head, cloud_geometry
 from nonprehensile_rl.run import Run
@@ -256,4 +256,4 @@ def train(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    train(parse_args(Args))
+    main(train, Args)

@@ -30,7 +30,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from nonprehensile_rl.blocks import Mish, SinusoidalPosEmb
-from nonprehensile_rl.cli import RunArgs, parse_args
+from nonprehensile_rl.cli import RunArgs, main
 from nonprehensile_rl.envs import to_tensor
 from nonprehensile_rl.pointnet import Backbone, Head, cloud_geometry
 from nonprehensile_rl.run import Run
@@ -370,4 +370,4 @@ def train(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    train(parse_args(Args))
+    main(train, Args)

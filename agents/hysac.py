@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from nonprehensile_rl.cli import RunArgs, parse_args
+from nonprehensile_rl.cli import RunArgs, main
 from nonprehensile_rl.envs import to_tensor
 from nonprehensile_rl.pointnet import Backbone, Head, cloud_geometry
 from nonprehensile_rl.run import Run
@@ -52,7 +52,7 @@ class Args(RunArgs):
     target_network_frequency: int = 1
     """the frequency of updates for the target networks, in critic updates"""
     alpha_loc: float = 0.01
-    """initial (or fixed) temperature of the location entropy; alpha H ~ 0.05 per step, below the rewards' 0.1-0.3"""
+    """initial (or, without autotune, fixed) temperature of the location entropy"""
     alpha_m: float = 0.01
     """initial (or, without autotune, fixed) temperature of the motion entropy"""
     autotune: bool = True
@@ -316,4 +316,4 @@ def train(args: Args) -> dict:
 
 
 if __name__ == "__main__":
-    train(parse_args(Args))
+    main(train, Args)

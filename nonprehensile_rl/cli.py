@@ -68,14 +68,14 @@ class RunArgs:
     """evaluate the policy (--eval-mode: deterministic by default) every this many env steps (0: only at the end)"""
     eval_episodes: int = 20
     """evaluation episodes per split, spread over its objects one by one"""
-    save_model: bool = False
-    """whether to save the final model into `runs/{run_name}`"""
+    save_model: bool = True
+    """save the final model into `runs/{run_name}` (--no-save-model: do not)"""
     checkpoint_every: int = 0
-    """write a resumable checkpoint every this many env steps (0: never)"""
+    """write a resumable checkpoint every this many env steps (0: only when stopped by SIGINT or SIGTERM)"""
     checkpoint_buffer: bool = True
     """include the replay buffer in checkpoints (needed for a resume identical to the uninterrupted run)"""
     resume: str | None = None
-    """path of a checkpoint to continue a killed run from"""
+    """path of a checkpoint to continue a stopped run from"""
     load_model: str | None = None
     """path of a saved model (or checkpoint) to load the networks from"""
     eval_only: bool = False
@@ -135,7 +135,35 @@ def parse_args(Args: type, argv: list[str] | None = None):
     if preset not in PRESETS:  # read before tyro parses: its defaults depend on it
         raise SystemExit(f"error: --preset must be one of {', '.join(PRESETS)}, got {preset!r}")
     args = tyro.cli(Args, args=argv, default=dataclasses.replace(Args(), preset=preset, **PRESETS[preset]))
-    return with_saved_args(args, argv)
+    args = with_saved_args(args, argv)
+    check_args(args)
+    return args
+
+
+def check_args(args) -> None:
+    """Stop with a one-line error, before anything is made, where ``--env-id`` is not a benchmark id or
+    ``--object-set`` is neither an installed set nor a folder."""
+    import nonprehensile_gym
+    from nonprehensile_gym.objects import available_sets
+
+    if args.env_id not in nonprehensile_gym.ENV_IDS:
+        raise SystemExit(f"error: --env-id: unknown id {args.env_id!r}; allowed: {', '.join(nonprehensile_gym.ENV_IDS)}")
+    sets = available_sets()
+    if args.object_set is not None and args.object_set not in sets and not os.path.isdir(args.object_set):
+        raise SystemExit(f"error: --object-set: {args.object_set!r} is neither a folder nor one of the installed "
+                         f"sets {', '.join(sets)}")  # fmt: skip
+
+
+def main(train, Args: type) -> None:
+    """An agent's entry point, ``train(parse_args(Args))``. SIGINT and SIGTERM during training end the
+    run with a checkpoint (``Run``); a Ctrl-C before the training loop or after it (the envs'
+    start, the final evaluation) ends it with one line instead of a traceback."""
+    try:
+        train(parse_args(Args))
+    except KeyboardInterrupt:
+        print("interrupted outside the training loop: stopped; nothing written since the last checkpoint",
+              file=sys.stderr)  # fmt: skip
+        raise SystemExit(130) from None
 
 
 def with_saved_args(args, argv: list[str]):
@@ -150,7 +178,10 @@ def with_saved_args(args, argv: list[str]):
         return args
     if not os.path.isfile(path):
         raise SystemExit(f"error: --resume/--load-model: no file at {path}")
-    saved = torch.load(path, map_location="cpu", weights_only=False, mmap=True)["args"]
+    file = torch.load(path, map_location="cpu", weights_only=False, mmap=True)
+    if args.resume and "env_snapshots" not in file:
+        raise SystemExit(f"error: --resume: {path} is not a checkpoint this version resumes (no env snapshots)")
+    saved = file["args"]
     fields = {f.name for f in dataclasses.fields(args)}
     given = {"resume", "load_model", "eval_only"}
     for a in argv:

@@ -5,6 +5,8 @@ snapshots of a vector env's workers that a checkpoint holds."""
 from __future__ import annotations
 
 import copy
+import multiprocessing
+import signal
 import time
 from collections.abc import Sequence
 
@@ -52,7 +54,22 @@ def make_vector_env(args, run_name: str) -> gym.vector.VectorEnv:
     ]
     if args.num_envs == 1:
         return gym.vector.SyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
-    return gym.vector.AsyncVectorEnv(fns, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)
+    return gym.vector.AsyncVectorEnv([_deaf_to_stop_signals(fn) for fn in fns],
+                                     autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP)  # fmt: skip
+
+
+def _deaf_to_stop_signals(make):
+    """``make``, which in a worker process first ignores SIGINT and SIGTERM: Ctrl-C reaches the
+    terminal's whole process group, and the run (``Run``) stops its workers itself after writing
+    their snapshots into a checkpoint."""
+
+    def thunk():
+        if multiprocessing.parent_process() is not None:  # not the main process's probe of the spaces
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        return make()
+
+    return thunk
 
 
 def to_tensor(obs: dict, device) -> tuple[torch.Tensor, torch.Tensor]:

@@ -24,18 +24,28 @@ evaluation, checkpoints and resume, and the final model. An agent's ``train()`` 
         run.end_step()                                      # charts, evaluation, checkpoint
     return run.finish()
 
-Every random draw keeps its place: the numbers of a seed are those of the agents before this
-library existed (tests/test_agents.py pins them).
+Every random draw has a fixed place, so a seed's numbers are fixed (tests/test_pinned_losses.py
+pins them).
+
+A run keeps its work: the final model is saved (``--no-save-model``: not), and SIGINT (Ctrl-C) or
+SIGTERM stops it after the env step in progress with a checkpoint, the one command that resumes it
+and exit status 0; the resumed run continues with the uninterrupted run's numbers. The run folder
+``runs/{run_name}`` is made when training starts (its envs made) with the hyperparameters' table;
+an evaluation-only run makes none.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
+import inspect
 import json
 import os
 import random
+import shlex
+import signal
 import subprocess
+import threading
 import time
 from pathlib import Path
 
@@ -110,15 +120,11 @@ class Run:
         run_name = f"{args.env_id}__{args.exp_name}__{args.seed}__{int(time.time())}"
         self.resume = torch.load(args.resume, map_location="cpu", weights_only=False) if args.resume else None
         if self.resume is not None:
-            run_name = self.resume["run_name"]  # continue writing into the killed run's folder
+            if "env_snapshots" not in self.resume:
+                raise ValueError(f"resume: {args.resume} holds no env snapshots (a checkpoint format this version "
+                                 "does not resume)")  # fmt: skip
+            run_name = self.resume["run_name"]  # continue writing into the stopped run's folder
         self.run_name, self.run_dir = run_name, f"runs/{run_name}"
-        # how checkpoints treat the running episodes: "snapshot" (the envs' states are saved, the
-        # run is the one without checkpoints) or "reset" (every checkpoint reset the envs with a
-        # seed derived from the step: checkpoints written before snapshots existed, and every
-        # later checkpoint of a run resumed from one, so that it stays that run)
-        self.checkpoint_rule = "reset" if self.resume is not None and "env_snapshots" not in self.resume else "snapshot"
-        from torch.utils.tensorboard import SummaryWriter
-
         if args.track and not args.eval_only:
             import wandb
 
@@ -131,11 +137,9 @@ class Run:
                 monitor_gym=True,
                 save_code=True,
             )
-        self.writer = SummaryWriter(self.run_dir)
-        rows = {**vars(args), "checkpoint_rule": self.checkpoint_rule, "code_version": code_version()}
-        self.writer.add_text(
-            "hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in rows.items())
-        )
+        self._writer, self._given_args = None, args  # the hyperparameters' table: the arguments as given
+        self.stop_signal: int | None = None  # SIGINT or SIGTERM received: stop after this env step
+        self._handlers: dict = {}
 
         # TRY NOT TO MODIFY: seeding
         random.seed(args.seed)
@@ -154,6 +158,25 @@ class Run:
             print("warning: bf16 autocast on a CPU without native bf16 is emulated, ~10x slower: pass --no-bf16")
         self.networks: dict = {}
         self.eval_envs: dict = {}
+
+    @property
+    def writer(self):
+        """The run's TensorBoard writer, made (with the run folder and the hyperparameters' table)
+        on first use."""
+        if self._writer is None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._writer = SummaryWriter(self.run_dir)
+            # checkpoint_rule: the ledgers' name for how checkpoints treat the running episodes
+            rows = {**vars(self._given_args), "checkpoint_rule": "snapshot", "code_version": code_version()}
+            self._writer.add_text(
+                "hyperparameters", "|param|value|\n|-|-|\n" + "\n".join(f"|{k}|{v}|" for k, v in rows.items())
+            )
+        return self._writer
+
+    def _close_writer(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
 
     def amp(self):
         """The learner's autocast context: bf16 hidden layers under --bf16, else a no-op."""
@@ -195,7 +218,7 @@ class Run:
         print_eval_table(results, os.path.basename(self.args.load_model or "untrained"))
         if self.args.eval_out:
             Path(self.args.eval_out).write_text(json.dumps({"model": self.args.load_model, "results": results}))
-        self.writer.close()
+        self._close_writer()
         return {"losses": [], "eval": [(0, results)], "run_dir": self.run_dir}
 
     # ------------------------------------------------------------------------------- the loop
@@ -208,6 +231,7 @@ class Run:
         args, N = self.args, self.args.num_points
         self.policy, self.state = policy, {**self.networks, **training_state}
         self.envs = make_vector_env(args, self.run_name)
+        self.writer.flush()  # the run folder and its hyperparameters: the events' clock starts with training
         buffer_size = fit_buffer_size(args)
         self.args = args = dataclasses.replace(args, buffer_size=buffer_size)  # in use; also in checkpoints
         self.rb = ReplayBuffer(buffer_size, N, args.num_envs, self.device)
@@ -224,7 +248,7 @@ class Run:
         self.global_step, self.num_updates, self.update_credit = 0, 0, 0.0
         self.physics_errors = 0  # training episodes a diverged simulation ended (their last transition dropped)
         resume = self.resume
-        if resume is not None:
+        if resume is not None:  # everything the checkpoint holds, the envs' episodes included
             for name, obj in self.state.items():
                 _restore(obj, resume[name])
             if resume["buffer"] is not None:
@@ -244,7 +268,7 @@ class Run:
         # TRY NOT TO MODIFY: start the game
         self.prev_done = np.zeros(args.num_envs, bool)
         self.episode_stats = {"success": [], "distance": []}
-        if resume is not None and self.checkpoint_rule == "snapshot":  # the episodes the checkpoint was in
+        if resume is not None:  # the episodes the checkpoint was in
             vector_restore(self.envs, resume["env_snapshots"], resume["prev_done"])
             self.obs, self.prev_done = resume["obs"], np.array(resume["prev_done"])
             self.episode_stats = resume["episode_stats"]
@@ -258,10 +282,10 @@ class Run:
         self.latest: dict = {}  # the newest value of every logged figure, for the progress bar
         self.start_time, self.start_step, self.update_time, self.updates_timed = time.time(), self.global_step, 0.0, 0
         self.progress = progress_bar(args.total_timesteps, self.global_step)
+        self._catch_stop_signals()
 
     def _reset_envs(self, step: int):
-        """Reset every env with a seed derived from (seed, step): the start of a run (step 0) and,
-        under the "reset" checkpoint rule, every checkpoint."""
+        """Reset every env with a seed derived from (seed, step): the start of a run (step 0)."""
         seed = int(np.random.SeedSequence([self.args.seed, step]).generate_state(1)[0] % 2**31)
         obs, _ = self.envs.reset(seed=seed)
         return obs
@@ -358,29 +382,70 @@ class Run:
 
         if args.checkpoint_every and global_step % args.checkpoint_every < args.num_envs:
             self.checkpoint()
+        if self.stop_signal is not None:
+            self._stop()
+
+    # ------------------------------------------------------------------------------- stopping
+    def _catch_stop_signals(self) -> None:
+        """From now until the run ends, SIGINT and SIGTERM stop it after the env step in progress
+        (``_stop``); a second one stops at once, without a checkpoint."""
+        if threading.current_thread() is not threading.main_thread():  # signals reach the main thread only
+            return
+
+        def stop(signum, frame):
+            name = signal.Signals(signum).name
+            if self.stop_signal is not None:
+                raise SystemExit(f"{name} again: stopped without a checkpoint")
+            self.stop_signal = signum
+            self.progress.write(f"{name}: stopping after this env step with a checkpoint (again: stop at once)")
+
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            self._handlers[signum] = signal.signal(signum, stop)
+
+    def _restore_signals(self) -> None:
+        for signum, handler in self._handlers.items():
+            signal.signal(signum, handler)
+        self._handlers = {}
+
+    def resume_command(self) -> str:
+        """The command that continues this run from its checkpoint."""
+        agent = Path(inspect.getfile(type(self.args))).resolve()
+        try:
+            agent = agent.relative_to(Path.cwd())
+        except ValueError:
+            pass
+        return shlex.join(["python", str(agent), "--resume", f"{self.run_dir}/checkpoint.pt"])
+
+    def _stop(self) -> None:
+        """Write the checkpoint, print the command that resumes it and exit with status 0."""
+        args = self.args
+        if not (args.checkpoint_every and self.global_step % args.checkpoint_every < args.num_envs):
+            self.checkpoint()  # (unless this step's periodic one was just written)
+        self.progress.close()
+        self.envs.close()
+        for env in self.eval_envs.values():
+            env.close()
+        self._close_writer()
+        self._restore_signals()
+        name = signal.Signals(self.stop_signal).name
+        print(f"{name} at env step {self.global_step} of {args.total_timesteps}: checkpoint {self.run_dir}/"
+              f"checkpoint.pt{'' if args.checkpoint_buffer else ' (without the replay buffer)'}; resume with:")  # fmt: skip
+        print(f"  {self.resume_command()}")
+        raise SystemExit(0)
 
     def checkpoint(self) -> None:
         """Write ``runs/{run_name}/checkpoint.pt``: every network, optimiser and temperature, the
         counters, both random generators, the buffer, and the envs as they are: every worker's
         snapshot (``Resumable``), their last observations and which of them reset next. Writing it
         changes nothing in the run: resumed from it, a run continues with exactly the numbers of
-        the same run without checkpoints. Under the "reset" rule (a run resumed from a checkpoint
-        of that format) every env is reset first, as such runs always did."""
-        if self.checkpoint_rule == "reset":
-            self.obs = self._reset_envs(self.global_step)
-            self.obs_ids = np.array([self.rb.add_obs(self.obs["points"][i], self.obs["goal_flow"][i]) for i in range(self.args.num_envs)])
-            self.prev_done[:] = False
-            envs = {}
-        else:
-            envs = {
+        the same run without checkpoints."""
+        os.makedirs(self.run_dir, exist_ok=True)
+        torch.save(
+            {
                 "env_snapshots": vector_snapshot(self.envs),
                 "obs": {k: np.array(v) for k, v in self.obs.items()},
                 "prev_done": self.prev_done.copy(),
                 "episode_stats": copy.deepcopy(self.episode_stats),
-            }
-        torch.save(
-            {
-                **envs,
                 "run_name": self.run_name,
                 "args": vars(self.args),
                 **{name: _state_of(obj) for name, obj in self.state.items()},
@@ -400,20 +465,22 @@ class Run:
         os.replace(f"{self.run_dir}/checkpoint.pt.tmp", f"{self.run_dir}/checkpoint.pt")
 
     def finish(self) -> dict:
-        """The final evaluation, the model file (--save-model), and the run's figures:
+        """The final evaluation, the model file (unless --no-save-model), and the run's figures:
         {"losses": [record per update], "eval": [(step, results)], "run_dir", "updates_per_second",
         "env_steps_per_second", "physics_errors" (training episodes a diverged simulation ended)}."""
         args = self.args
+        self._restore_signals()  # a signal during the final evaluation stops the run as before
         self.progress.close()
         self.eval_history.append((self.global_step, log_eval(self.evaluate(), self.writer, self.global_step)))
         if args.save_model:
+            os.makedirs(self.run_dir, exist_ok=True)
             model_path = f"{self.run_dir}/{args.exp_name}.cleanrl_model"
             torch.save({**{name: net.state_dict() for name, net in self.networks.items()}, "args": vars(args)}, model_path)
             print(f"model saved to {model_path}")
         self.envs.close()
         for env in self.eval_envs.values():
             env.close()
-        self.writer.close()
+        self._close_writer()
         return {
             "losses": self.losses,
             "eval": self.eval_history,

@@ -121,8 +121,10 @@ def test_saved_arguments_are_the_defaults_of_load_model_and_resume(name, tmp_pat
     assert (args.net, args.num_points, args.env_id, args.seed) == ("tiny", 48, "PoseAlignCubePlanar-v0", 5)
     assert (args.eval_episodes, args.save_model, args.eval_only) == (7, True, True)  # given: kept
     assert args.load_model == str(path) and args.resume is None
-    args = parse_args(agent.Args, ["--resume", str(path), "--total-timesteps", "999"])
-    assert (args.resume, args.total_timesteps, args.num_points, args.utd) == (str(path), 999, 48, saved.utd)
+    checkpoint = tmp_path / "checkpoint.pt"  # a checkpoint also holds the envs' snapshots
+    torch.save({"args": vars(saved), "env_snapshots": []}, checkpoint)
+    args = parse_args(agent.Args, ["--resume", str(checkpoint), "--total-timesteps", "999"])
+    assert (args.resume, args.total_timesteps, args.num_points, args.utd) == (str(checkpoint), 999, 48, saved.utd)
     args = parse_args(agent.Args, ["--load-model", str(path), "--preset", "paper"])  # the saved values stay
     assert (args.preset, args.net, args.num_points) == (saved.preset, "tiny", 48)
     assert parse_args(agent.Args, ["--net", "small"]).num_points == agent.Args().num_points  # nothing saved
@@ -177,3 +179,23 @@ def test_an_agent_runs_on_run_args_with_its_algorithm_arguments_only(name):
     agent, base = load_agent(name), {f.name for f in dataclasses.fields(RunArgs)}
     again = [k for k in agent.Args.__annotations__ if k in base and k != "exp_name"]
     assert not again, f"{name} declares RunArgs' fields again: {again}"
+
+
+HELP_LIMIT = 200
+"""Characters of a flag's help: what it does, in a sentence or two (the reasons: docs/agents.md)."""
+
+
+@pytest.mark.parametrize("name", [*HYBRID_AGENTS, "diffsac"])
+def test_every_flag_help_is_a_sentence_or_two(name):
+    import ast
+
+    path = Path(load_agent(name).__file__)
+    paths = [path, Path(__file__).resolve().parents[1] / "nonprehensile_rl" / "cli.py"]
+    for source in paths:
+        tree = ast.parse(source.read_text())
+        for cls in (n for n in tree.body if isinstance(n, ast.ClassDef) and n.name in ("Args", "RunArgs")):
+            helps = [(a.target.id, b.value.value) for a, b in zip(cls.body, cls.body[1:])
+                     if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)]  # fmt: skip
+            assert helps, source
+            long = {field: len(text) for field, text in helps if len(text) > HELP_LIMIT}
+            assert not long, f"{source.name}: help over {HELP_LIMIT} characters: {long}"
