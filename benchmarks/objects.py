@@ -33,6 +33,7 @@ from nonprehensile_gym.objects import available_sets, load_object_set
 from nonprehensile_gym.objects.decompose import CoacdParams, decompose
 from nonprehensile_gym.objects.generate import build_procedural
 from nonprehensile_gym.objects.importer import import_object, read_manifest
+from nonprehensile_gym.objects.mjcf import object_fragment
 from nonprehensile_gym.objects.procedural import benchmark_specs
 from nonprehensile_gym.objects.stable_poses import floor_scene
 
@@ -48,7 +49,7 @@ def compile_seconds(asset, repeats: int = 3) -> float:
     for _ in range(repeats):
         start = time.perf_counter()
         root = floor_scene(asset, 1)
-        root.attach(asset.mjcf(model_name="shown")).add("freejoint")
+        root.attach(object_fragment(asset, model_name="shown")).add("freejoint")
         mjcf.Physics.from_mjcf_model(root)
         times.append(time.perf_counter() - start)
     return statistics.median(times)

@@ -12,6 +12,7 @@ from dm_control import mjcf
 
 from nonprehensile_gym.constants import OBJECT_SIZE, SPLITS
 from nonprehensile_gym.objects import load_object_set
+from nonprehensile_gym.objects.mjcf import object_fragment
 from nonprehensile_gym.objects.procedural import BENCHMARK_COUNTS
 from nonprehensile_gym.objects.stable_poses import floor_scene, stays_at_rest
 
@@ -84,7 +85,7 @@ def test_fragment_has_exact_mass_and_scales(procedural44):
     asset = procedural44["mug_00"]
     half_sizes = []
     for scale in (0.8, 1.2):
-        physics = mjcf.Physics.from_mjcf_model(asset.mjcf(scale=scale, density=50.0))
+        physics = mjcf.Physics.from_mjcf_model(object_fragment(asset, scale=scale, density=50.0))
         mass = physics.model.body_mass[1]
         assert mass == pytest.approx(50.0 * asset.mass_properties.volume * scale**3, rel=1e-9)
         aabb = physics.model.geom_aabb  # (ngeom, 6): centre, half-size in geom frames
@@ -93,7 +94,7 @@ def test_fragment_has_exact_mass_and_scales(procedural44):
     # every part (and the visual mesh) is scaled: its extent grows by 1.2 / 0.8
     np.testing.assert_allclose(half_sizes[1], 1.5 * half_sizes[0], rtol=1e-6)
     with pytest.raises(ValueError, match="scale"):
-        asset.mjcf(scale=0.0)
+        object_fragment(asset, scale=0.0)
 
 
 def test_benchmark_density_gives_gram_scale_masses(procedural44):

@@ -141,12 +141,6 @@ class ObjectAsset:
         points.setflags(write=False)
         return points
 
-    def mjcf(self, **kwargs):
-        """The object's PyMJCF fragment; see :func:`nonprehensile_gym.objects.mjcf.object_fragment`."""
-        from nonprehensile_gym.objects.mjcf import object_fragment
-
-        return object_fragment(self, **kwargs)
-
 
 class ObjectSet:
     """An object set on disk (see the module docstring for the format)."""
