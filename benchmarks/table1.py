@@ -917,6 +917,22 @@ def _made_by(made: dict | None) -> str:
             f"policy streams {made['policy_streams'] or '(not recorded)'}")  # fmt: skip
 
 
+def training_hours(book: dict, agent: str) -> list[float]:
+    """The wall times (h) of the ledger's finished runs of ``agent``, shortest first."""
+    return sorted(r["wall_time_s"] / 3600 for r in book["runs"]
+                  if r["agent"] == agent and r.get("finished") and r.get("wall_time_s"))  # fmt: skip
+
+
+def episode_seconds(row: dict | None) -> float | None:
+    """The mean wall time (s) of a reference row's recorded episodes, or None where it has none."""
+    times = [t for split in (row or {}).get("splits", {}).values() for t in split.get("wall_s") or [] if t is not None]
+    return sum(times) / len(times) if times else None
+
+
+def duration(seconds: float) -> str:
+    return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{max(seconds / 60, 1):.0f} min"
+
+
 def ledger_only(jobs: list, book: dict) -> list:
     """The jobs not to train: runs without a folder in ``--runs-dir`` whose (agent, seed) the ledger
     holds finished and evaluated (a result made elsewhere, that training anew would replace with
@@ -1096,6 +1112,11 @@ def main(argv: list[str] | None = None) -> None:
           f" sha256 {protocol_sha}, file {protocol_path}; ledger {ledger}")  # fmt: skip
 
     if a.dry_run:
+        # the estimate: training from the ledger's finished runs of the agent, an evaluation episode at the
+        # pusher's episode time (the simulation dominates both), a reference's at its recorded ones
+        seconds, unknown = 0.0, []
+        protocol_n = sum(len(v) for v in protocol.values())
+        per_eval = episode_seconds(refs.get("scripted_pusher"))
         print("\ntraining (launcher %s):" % a.launcher)
         for job in jobs:
             if job in elsewhere:
@@ -1103,6 +1124,14 @@ def main(argv: list[str] | None = None) -> None:
                 continue
             cmd = job.command()
             print(f"  {job.name}: " + ("$ " + " ".join(cmd) if cmd else job.skip_note()))
+            if cmd and not a.no_train:
+                hours = training_hours(book, job.agent)
+                if hours:
+                    seconds += 3600 * hours[len(hours) // 2] + (per_eval or 0.0) * protocol_n * len(EVAL_MODES)
+                    print(f"    about {hours[len(hours) // 2]:.1f} h (the ledger's finished runs of {job.agent}: "
+                          f"{hours[0]:.1f}-{hours[-1]:.1f} h), then its evaluations")  # fmt: skip
+                else:
+                    unknown.append(job.name)
             if cmd is None and not job.finished():
                 print(f"    its command when it is started again: $ {' '.join(job.base_command())}"
                       + (f" --resume {job.folder() / 'checkpoint.pt'}" if job.folder() else ""))  # fmt: skip
@@ -1119,6 +1148,9 @@ def main(argv: list[str] | None = None) -> None:
                 print(f"  {job.agent} seed {job.seed}: after its run finishes")
         for _, _, job, recorded in evals:
             print(f"  {job.name}: $ {' '.join(job.command())}" + ("  (again: compared with the ledger's)" if recorded else ""))
+            if per_eval is None:
+                unknown.append(job.name)
+            seconds += (per_eval or 0.0) * protocol_n
         for kind, (config, wanted) in ref_plan.items():
             cached = {} if kind in a.reevaluate else cached_episodes(refs.get(kind), config)
             todo = sum((s, n, sd) not in cached for s, rows in wanted.items() for n, sd in rows)
@@ -1127,6 +1159,16 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{REFERENCE_NAMES[kind]}: {total} episodes, {total - todo} cached in the ledger, {todo} to run"
                   + (" (again: compared with the ledger's)" if kind in a.reevaluate and refs.get(kind) else "")
                   + (f" ({note})" if note and wanted else ""))  # fmt: skip
+            if todo and episode_seconds(refs.get(kind)) is None:
+                unknown.append(REFERENCE_NAMES[kind])
+            seconds += todo * (episode_seconds(refs.get(kind)) or 0.0) / max(a.jobs, 1)
+        parallel = min(a.jobs, max(len(to_train), 1))
+        print(f"estimated time: about {duration(seconds / parallel)} with --jobs {a.jobs} "
+              f"({duration(seconds)} of work)" if seconds else "estimated time: nothing to run", end="")
+        print(f"; not estimated (no timed record in the ledger): {', '.join(unknown)}" if unknown else "")
+        if elsewhere:
+            print("the ledger holds rows that are not trained again: --ledger-dir DIR (a new folder) reproduces the "
+                  "table from scratch")  # fmt: skip
         print("dry run: nothing launched, nothing written")
         return
 
@@ -1181,8 +1223,8 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"failed: {', '.join(failed)} (logs in {runs_dir} and {work})")
 
 
-LEDGER_ONLY_NOTE = ("finished and evaluated in the ledger, its run folder is not here: not trained again (remove "
-                    "its ledger record to train it anew)")  # fmt: skip
+LEDGER_ONLY_NOTE = ("finished and evaluated in the ledger, its run folder is not here: not trained again (to "
+                    "reproduce the table from scratch, give --ledger-dir a new folder)")  # fmt: skip
 
 PROTOCOL_RULE = ("episode i of a split: object k = i mod (objects), repeat r = i div (objects), reset seed "
                  "SeedSequence([split index (train 0, unseen_instance 1, unseen_category 2), k, r]).generate_state(1)[0]")  # fmt: skip

@@ -180,6 +180,34 @@ def test_the_dry_run_plans_what_the_run_would_do_with_the_ledger(tmp_path):
     assert "scripted planar pusher: 6 episodes, 0 cached in the ledger, 6 to run" in text
 
 
+def test_the_dry_run_estimates_the_time_of_what_it_would_run(tmp_path):
+    """Training at the ledger's finished runs' median wall time, evaluation episodes at the pusher's
+    recorded episode time, reference episodes at theirs, shared by --jobs; what the ledger has no
+    time for is named."""
+    runs = _fake_runs(tmp_path)
+    (tmp_path / "ledger").mkdir()
+    ledger = tmp_path / "ledger" / "table1_cpu.json"
+    argv = ["--budget", "cpu", "--agents", "hacman", "--seeds", "1", "--runs-dir", str(runs), "--jobs", "1",
+            "--ledger-dir", str(tmp_path / "ledger"), "--episodes", "2", "--planner-episodes", "0", "--dry-run"]  # fmt: skip
+
+    def dry(book: dict) -> str:
+        ledger.write_text(json.dumps({"env_id": table1.ENV_ID, **book}))
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out):
+            table1.main(argv)
+        return out.getvalue()
+
+    text = dry({"runs": []})
+    assert "not estimated (no timed record in the ledger): PoseAlign6D-v0 hacman seed 1, scripted planar pusher" in text
+    timed = [{"agent": "hacman", "seed": s, "precision": "fp32", "finished": True, "wall_time_s": 3600.0 * h}
+             for s, h in ((7, 1.0), (8, 2.0), (9, 4.0))]  # fmt: skip
+    pusher = {"config": {}, "splits": {"train": {"objects": [], "seeds": [], "wall_s": [30.0, 90.0]}}}
+    text = dry({"runs": timed, "references": {"scripted_pusher": pusher}})
+    assert "about 2.0 h (the ledger's finished runs of hacman: 1.0-4.0 h), then its evaluations" in text
+    # 2 h + 2 evaluations x 6 episodes x 60 s + 6 pusher episodes x 60 s = 2.3 h
+    assert "estimated time: about 2.3 h with --jobs 1 (2.3 h of work)\n" in text
+
+
 def test_a_reference_row_is_reused_only_under_the_package_version_code_and_streams_that_made_it(tmp_path, monkeypatch):
     """The pusher's cached episodes count only where the ledger's row was made with this configuration,
     package version, code digest of nonprehensile_gym and policy-stream rule; a row of 0.2.0 physics
