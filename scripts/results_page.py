@@ -143,15 +143,14 @@ def learning_section(books: dict, env_id: str) -> list[str]:
         f"Ledgers: {', '.join(sorted({'`' + r['ledger'] + '.json`' for r in runs}))}.",
         "",
     ]
-    header = ["agent", "seed", "precision", "threads", "machine", "finished", "env steps", "final success (train)"]
+    header = ["agent", "seed", "precision", "threads", "machine", "env steps", "final success (train)"]
     header += ["unseen instance", "unseen category"] if planar else []
     header += ["final distance"] + ([] if planar else [f"first >= {BAR:.2f}"]) + ["wall time", "env steps/s", "updates/s"]
     header += ["code", "checkpoints"]
     rows = []
-    for r in runs:
+    for r in (r for r in runs if r.get("finished")):
         row = [AGENT_NAMES.get(r["agent"], r["agent"]), r["seed"], r.get("precision"), r.get("torch_threads", 1),
-               f"`{machine_of(r)}`", "yes" if r.get("finished") else "no",
-               f"{(r.get('env_steps') or 0) // 1000}k" if r.get("env_steps") else None,
+               f"`{machine_of(r)}`", f"{(r.get('env_steps') or 0) // 1000}k" if r.get("env_steps") else None,
                _f2(r.get("final_eval_success"))]  # fmt: skip
         if planar:
             row += [_f2(r.get("final_unseen_instance_success")), _f2(r.get("final_unseen_category_success"))]
@@ -161,6 +160,7 @@ def learning_section(books: dict, env_id: str) -> list[str]:
         row += [code_of(r), checkpoints_of(r)]
         rows.append(row)
     out += table(header, rows) + [""]
+    out += unfinished_note(runs)
     out += ["`code`: the commit(s) a run ran on (`-dirty`: with uncommitted changes). `checkpoints`: the interval "
             "and the rule; under `reset` (every run before env snapshots) each checkpoint cut the running episodes, "
             "so the interval is part of the run's numbers; under `snapshot` it is not.", ""]
@@ -179,6 +179,22 @@ def learning_section(books: dict, env_id: str) -> list[str]:
                         + [_f2(by_step.get(s)) for s in steps])  # fmt: skip
         out += table(["agent", "seed", "precision"] + [f"{s // 1000}k" for s in steps], rows) + [""]
     return out
+
+
+def unfinished_note(runs: list[dict]) -> list[str]:
+    """The sentence on the runs the table leaves out, those that did not finish: each with its last
+    evaluation, and how many stopped before their first."""
+    stopped = [r for r in runs if not r.get("finished")]
+    measured = [r for r in stopped if r.get("eval_success")]
+    if not stopped:
+        return []
+    parts = [f"{AGENT_NAMES.get(r['agent'], r['agent'])} seed {r['seed']} ({r.get('precision')}, stopped at "
+             f"{r['eval_success'][-1][0] // 1000}k env steps, train success {r['eval_success'][-1][1]:.2f} at its "
+             "last evaluation)" for r in measured]  # fmt: skip
+    if len(stopped) > len(measured):
+        n = len(stopped) - len(measured)
+        parts.append(f"{n} run{'s' * (n > 1)} stopped before {'their' if n > 1 else 'its'} first evaluation")
+    return [f"Not in the table, as they did not finish: {'; '.join(parts)}.", ""]
 
 
 def code_of(record: dict) -> str:
@@ -325,6 +341,48 @@ def table1_rates(books: dict, stem: str = HEADLINE_TABLE1) -> dict[str, str]:
     return out
 
 
+def _span(values: list[float]) -> str:
+    return f"{min(values):.2f}-{max(values):.2f}" if values else "-"
+
+
+def summary(books: dict) -> list[str]:
+    """The page's opening paragraph, from the same ledgers as the headline: what is measured, the
+    budget, and the success ranges of the learned agents beside the pusher on each task, with the
+    paired tests' verdict on the 6D task."""
+    cube = pooled([r for r in final_runs(books, TASKS[0]) if r["episodes"] == 200])
+    planar = pooled([r for r in final_runs(books, TASKS[1]) if r["episodes"] == 96])
+    cube_rates = [c["train"][0] / c["train"][1] for (_, precision, _), c in cube.items() if precision == "bf16"]
+    planar_rates = [p[s][0] / p[s][1] for (_, precision, _), p in planar.items() if precision == "bf16"
+                    for s in HEADLINE_SPLITS]  # fmt: skip
+    unseen = scripted(books, "the same, unseen instances")
+    pusher_planar = [float(x) for x in [*(unseen or "").split(" / "), scripted(books, "PoseAlignPlanar-v0 as registered")]
+                     if x and x != "None"]  # fmt: skip
+    text = ("**What this page shows.** The reference agents' final models, trained with `--preset cpu` (a tiny "
+            "PointNet, 200 + 200 points, 50k env steps, on shared 2-core CPU machines), beside a scripted planar "
+            "pusher and a random policy, on three tasks of rising difficulty: one cube with planar goals, the 44 "
+            "procedural objects with planar goals, and the paper's 6D goals on its Table 1 protocol (unseen "
+            "category, unseen instance, train). The paper's own budget, 200k env steps with PointNet++ on a GPU, "
+            "is not measured here. ")
+    text += (f"On the cube the learned agents succeed in {_span(cube_rates)} of episodes (the pusher "
+             f"{scripted(books, 'cube-planar') or '-'}); with planar goals on the 44 objects in {_span(planar_rates)} "
+             f"per split (the pusher {_span(pusher_planar)}).")  # fmt: skip
+    book = books.get(HEADLINE_TABLE1)
+    if book:
+        rows = book["summary"]["rows"]
+        learned = [r["splits"][s]["k"] / r["splits"][s]["n"] for r in rows if r["kind"] == "learned"
+                   for s in HEADLINE_SPLITS if s in r["splits"]]  # fmt: skip
+        pusher = [r["splits"][s]["k"] / r["splits"][s]["n"] for r in rows if r["method"] == "scripted_pusher"
+                  for s in HEADLINE_SPLITS if s in r["splits"]]  # fmt: skip
+        against = [c for c in book["summary"].get("paired", []) if c["second"] == "scripted planar pusher"]
+        apart = [c for c in against if c["p_holm"] < 0.05]
+        verdict = ("none differs from the pusher on the same episodes after Holm's correction: at this budget no "
+                   "agent does the 6D task better than the scripted pusher" if not apart else
+                   f"{len(apart)} of their {len(against)} split comparisons with the pusher differ after Holm's "
+                   "correction")  # fmt: skip
+        text += f" With 6D goals they succeed in {_span(learned)} per split (the pusher {_span(pusher)}), and {verdict}."
+    return [text, ""]
+
+
 def headline(books: dict) -> list[str]:
     """The page's first table: the bf16 final models of both learned tasks, seeds pooled, and the
     Table 1 ledger's 6D rows where it exists, beside the scripted pusher and the random policy."""
@@ -421,7 +479,7 @@ GROUPS = (
 def page(books: dict) -> str:
     out = ["# Results", "",
            "<!-- Generated by `python scripts/results_page.py` from docs/results/*.json: edit the ledgers, not this page. -->",
-           "",
+           "", *summary(books),
            "Every table here is rendered from a ledger in [`docs/results/`](results/) (a measurement's records, with "
            "the command that produced them, its budget, machine and precision), by `python scripts/results_page.py`; "
            "`tests/test_results_page.py` fails when this page differs from what the ledgers give. How each figure "

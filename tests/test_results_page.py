@@ -113,3 +113,26 @@ def test_the_headline_6d_column_labels_each_precision_and_marks_a_missing_split(
     assert f"({rows[0]['precision']}: " in first and f"({twin['precision']}: " in second
     assert " / 0.50 (" in second and second.endswith(f" seed{'s' if len(twin['seeds']) > 1 else ''})")
     assert rates[rows[2]["method"]].split(" (")[0].endswith(" / -")
+
+
+def test_the_page_opens_with_what_it_shows_and_its_run_tables_hold_finished_runs_only():
+    """A newcomer reads first what is measured, at which budget, and what the figures say; a run that
+    did not finish is named under its table (with its last evaluation, if it had one), not a row."""
+    results_page = _load_page_module()
+    books = results_page.read_ledgers()
+    text = results_page.page(books)
+    first = text.split("-->", 1)[1].strip().split("\n\n")[0]
+    assert first.startswith("**What this page shows.**") and "`--preset cpu`" in first and "200k env steps" in first
+    assert "the pusher" in first and "Holm" in first
+    env_id = "PoseAlignCubePlanar-v0"
+    runs = results_page.learning_runs(books, env_id)
+    stub = {"agent": "hysac", "seed": 9, "finished": False, "ledger": runs[0]["ledger"], "precision": "fp32",
+            "eval_success": [], "wall_time_s": 60.0, "env_steps": None}  # fmt: skip
+    partial = {**stub, "seed": 8, "eval_success": [[5000, 0.25], [10000, 0.5]]}
+    books[f"learning_{env_id}"] = {**books[f"learning_{env_id}"],
+                                   "runs": [*books[f"learning_{env_id}"]["runs"], stub, partial]}  # fmt: skip
+    section = "\n".join(results_page.learning_section(books, env_id))
+    rows = [line for line in section.splitlines() if line.startswith("| HySAC |") and "`" in line]  # the runs table
+    assert rows and not any(line.startswith(("| HySAC | 9 |", "| HySAC | 8 |")) for line in rows)
+    assert ("Not in the table, as they did not finish: HySAC seed 8 (fp32, stopped at 10k env steps, train success "
+            "0.50 at its last evaluation); 2 runs stopped before their first evaluation.") in section  # fmt: skip
