@@ -1,5 +1,7 @@
-"""What the benchmarks and experiments share: the agents' loader and order, a saved model's actor
-and arguments, a scratch folder, the committed ledgers' file format and the CPU's name.
+"""What the benchmarks and experiments share: the agents' order and names, a scratch folder, the
+committed ledgers' file format and the CPU's name. A saved model is loaded by
+``nonprehensile_rl.models`` (``load_agent``, ``build_actor`` and ``saved_args`` are its, named here
+for the benchmarks that import them from this module).
 
 A benchmark imports it as ``from benchmarks.common import load_agent``, an agent as ``from agents
 import hysac``: the project's editable install (``pip install -e .``) puts the checkout on
@@ -7,10 +9,8 @@ import hysac``: the project's editable install (``pip install -e .``) puts the c
 also for a file run as ``python benchmarks/x.py`` (the tests have them from pytest's
 ``pythonpath``).
 
-- ``load_agent``: an agent module by name, validated against the files in ``agents/``;
 - ``HYBRID_AGENTS``: the agents of the point-cloud tasks, in the order the tables list them, and
   ``AGENT_NAMES``, the names the tables give them;
-- ``build_actor``, ``saved_args``: a fresh actor of an agent, the ``Args`` a model was saved with;
 - ``in_scratch_folder``: where an agent's short run writes its ``runs/`` folder;
 - ``run_key``, ``read_ledger``, ``write_ledger``: the ledgers of ``docs/results/``;
 - ``cpu_name``: the CPU that a figure was measured on;
@@ -22,31 +22,17 @@ from __future__ import annotations
 import ast
 import contextlib
 import hashlib
-import importlib
 import json
 import os
 import tempfile
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from pathlib import Path
-from types import ModuleType
+
+from nonprehensile_rl.models import agent_of_model, build_actor, load_agent, saved_args  # noqa: F401  (above)
 
 ROOT = Path(__file__).resolve().parents[1]
 """The checkout: the folder holding ``agents/``, ``benchmarks/``, ``experiments/`` and ``scripts/``."""
-
-
-def load_agent(name: str, allowed: Sequence[str] | None = None) -> ModuleType:
-    """The module ``agents.<name>`` (``agents/<name>.py``), imported as any module is: a second call
-    is the same module.
-
-    allowed: the agents the caller can handle (default: every agent file in ``agents/``); any other
-    name is a ValueError that lists them.
-    """
-    if allowed is None:
-        allowed = sorted(p.stem for p in (ROOT / "agents").glob("*.py") if not p.stem.startswith("_"))
-    if name not in allowed:
-        raise ValueError(f"agent: {name!r} is not one of {tuple(allowed)}")
-    return importlib.import_module(f"agents.{name}")
 
 
 HYBRID_AGENTS = ("hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3", "hybrid_con_td3")
@@ -54,38 +40,6 @@ HYBRID_AGENTS = ("hacman", "hysac", "diff_hysac", "con_hysac", "hybrid_diff_td3"
 AGENT_NAMES = {"hacman": "HACMan", "hysac": "HySAC", "diff_hysac": "Diff-HySAC", "con_hysac": "Con-HySAC",
                "hybrid_diff_td3": "HybridDiff-TD3", "hybrid_con_td3": "HybridCon-TD3"}  # fmt: skip
 """The paper's name of each agent, as the tables and figures print it."""
-
-ACTOR_FIELDS = ("diffusion_steps", "consistency_steps", "chain_noise", "min_std")
-"""The Args fields an agent passes to its Actor after (net, N), in this order, where it has them."""
-
-
-def build_actor(module: ModuleType, args):
-    """A freshly initialised actor of an agent, as its ``train()`` builds it: ``Actor(net, N)``,
-    then the chain's steps and, for the SAC chains, the std floor (``ACTOR_FIELDS``)."""
-    return module.Actor(args.net, args.num_points, *(getattr(args, f) for f in ACTOR_FIELDS if hasattr(args, f)))
-
-
-def agent_of_model(path: str | Path, allowed: Sequence[str]) -> str:
-    """The agent of a ``--save-model`` file ``{exp_name}.cleanrl_model``: the one of ``allowed`` that
-    its name is, or starts with followed by ``_`` (an ``--exp-name`` such as ``diff_hysac_last_step``;
-    the longest such name wins). Any other name is a ValueError that lists ``allowed``."""
-    stem = Path(path).name.split(".")[0]
-    for name in sorted(allowed, key=len, reverse=True):
-        if stem == name or stem.startswith(name + "_"):
-            return name
-    raise ValueError(f"model: {Path(path).name} is not a model of {', '.join(allowed)} (its name starts with the agent's)")
-
-
-def saved_args(module: ModuleType, path: str | Path):
-    """The ``Args`` that a ``--save-model`` or ``--checkpoint-every`` file of an agent was written with,
-    by the agents' own rule, the one ``--load-model PATH --eval-only`` applies
-    (``nonprehensile_rl.cli.with_saved_args``: the saved values, this version's defaults for fields
-    the file lacks, unknown saved fields named and ignored), so that every script reads a model as
-    the agent's own evaluation does."""
-    from nonprehensile_rl.cli import parse_args  # here: it imports torch, which the ledgers' readers need not
-
-    return parse_args(module.Args, ["--load-model", str(path), "--eval-only"])
-
 
 def cpu_name() -> str:
     """The CPU's model name, with its family and model numbers where /proc/cpuinfo has them (Linux

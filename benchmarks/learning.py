@@ -48,7 +48,8 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks import launchers
-from benchmarks.common import HYBRID_AGENTS, ROOT, cpu_name, read_ledger, run_key, write_ledger
+from benchmarks.common import HYBRID_AGENTS, ROOT, cpu_name, read_ledger, run_key
+from benchmarks.pipeline.ledger import update_ledger
 
 
 def random_policy_success(
@@ -471,8 +472,10 @@ def main():
         record.update(machine=here, collected=today)
         found.append(record)
         print(json.dumps(record), flush=True)
-    book["runs"] = merge_records(book["runs"], found)
-    write_ledger(ledger, book)
+    random = book["random_policy"]  # merged into the ledger as it is now, under its lock (another command
+    # may have written it since): its runs with these in their place
+    book = update_ledger(ledger, a.env_id, ROOT / "runs",
+                         lambda current: {**current, "random_policy": random, "runs": merge_records(current["runs"], found)})  # fmt: skip
     print(f"{len(found)} runs read from runs/, {len(book['runs'])} in {ledger.relative_to(ROOT)}")
     print(markdown_table(book["runs"]))
     print(agent_summary(book["runs"], a.bar))

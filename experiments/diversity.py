@@ -55,8 +55,8 @@ import numpy as np
 import torch
 
 import nonprehensile_gym  # noqa: F401  (registers the env ids)
-from benchmarks import common
 from nonprehensile_gym.geometry import FACE_CHANGE_ANGLE, rotation_matrix, tilt_angle
+from nonprehensile_rl import models
 from nonprehensile_rl.envs import env_kwargs, to_tensor
 from nonprehensile_rl.pointnet import cloud_geometry
 
@@ -65,19 +65,13 @@ AGENTS = ("hysac", "diff_hysac", "con_hysac")
 
 def load_agent(name: str):
     """The module ``agents.<name>``, one of the three max-entropy agents this experiment knows."""
-    return common.load_agent(name, allowed=AGENTS)
+    return models.load_agent(name, allowed=AGENTS)
 
 
 def load_policy(path: str | Path):
     """(agent name, agent module, Args, actor in eval mode) of a ``--save-model`` file."""
-    path = Path(path)
-    name = common.agent_of_model(path, AGENTS)
-    module = load_agent(name)
-    model = torch.load(path, map_location="cpu", weights_only=False)
-    args = common.saved_args(module, path)
-    actor = common.build_actor(module, args)
-    actor.load_state_dict(model["actor"])
-    return name, module, args, actor.eval()
+    model = models.load_model(path, AGENTS, threads=False)
+    return model.name, model.module, model.args, model.actor
 
 
 @torch.no_grad()

@@ -32,7 +32,8 @@ import numpy as np
 
 import nonprehensile_gym  # noqa: F401  (registers the env ids)
 from nonprehensile_gym.geometry import FACE_CHANGE_ANGLE, final_tilt_deg, rotation_angle
-from scripts.record_episode import trained_policy
+from nonprehensile_rl.envs import env_kwargs
+from nonprehensile_rl.models import load_model
 
 FACE_ANGLE = float(np.degrees(FACE_CHANGE_ANGLE))
 """deg: above it the object rests on another face than the goal's."""
@@ -76,8 +77,9 @@ def replay(model: Path, split: str, episodes: int, objects: list[str] | None = N
     {"episode", "object", "success", "distance" (m, final), "distances" (m after each poke),
     "angles" (deg after each poke), "invalid" (each poke's ``poke_invalid_reason``, "" for a valid
     poke), "translation" (m, final), "rotation" (deg, final)}."""
-    policy, env_id, kwargs = trained_policy(model)
-    env = gym.make(env_id, split=split, **kwargs)
+    trained = load_model(model)
+    env = gym.make(trained.args.env_id, split=split, **env_kwargs(trained.args))
+    policy = trained.policy()
     names = env.unwrapped.task.names  # the split's objects, in the order the agents' evaluate() uses
     if objects is not None and (unknown := sorted(set(objects) - set(names))):
         raise ValueError(f"objects: {unknown} not in the {split!r} split; valid: {list(names)}")

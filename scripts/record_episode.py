@@ -32,39 +32,16 @@ from nonprehensile_gym.policies import planar_push_policy
 from nonprehensile_gym.rendering import DEFAULT_SIZE, save_video, video_frame_count
 
 POLICIES = ("scripted", "random")
-TD3_AGENTS = ("hacman", "hybrid_diff_td3", "hybrid_con_td3")  # their location is the critic's argmax
-SAC_AGENTS = ("hysac", "diff_hysac", "con_hysac")
 
 
 def trained_policy(path: str | Path):
     """(policy, env id, env kwargs) of a hybrid agent's ``--save-model`` file: policy(obs) -> the
     action its evaluation takes (deterministic), and the task and env arguments it was trained with."""
-    import torch
+    from nonprehensile_rl.envs import env_kwargs
+    from nonprehensile_rl.models import load_model
 
-    from benchmarks.common import build_actor, load_agent, saved_args
-    from nonprehensile_rl.envs import env_kwargs, to_tensor
-
-    path = Path(path)
-    name = path.name.split(".")[0]
-    module = load_agent(name, TD3_AGENTS + SAC_AGENTS)
-    args = saved_args(module, path)
-    model = torch.load(path, map_location="cpu", weights_only=False)
-    if args.torch_threads:  # as the agent's evaluation ran
-        torch.set_num_threads(args.torch_threads)
-    actor, qf = build_actor(module, args), module.TwinCritic(args.net, args.num_points)
-    actor.load_state_dict(model["actor"]), qf.load_state_dict(model["qf"])
-    actor.eval(), qf.eval()
-
-    @torch.no_grad()
-    def policy(obs: dict) -> dict:
-        points, flow = to_tensor(obs, "cpu")
-        if name in TD3_AGENTS:
-            location, motion = module.act(actor, qf, points[None], flow[None], args, None)
-        else:
-            location, motion = module.act(actor, points[None], flow[None], args, deterministic=True)
-        return {"location": int(location[0]), "motion": motion[0]}
-
-    return policy, args.env_id, env_kwargs(args)
+    model = load_model(path)
+    return model.policy(), model.args.env_id, env_kwargs(model.args)
 
 
 def record(

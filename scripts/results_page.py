@@ -435,7 +435,7 @@ def table1_section(books: dict) -> tuple[list[str], set[str]]:
     stems = [stem for stem, book in books.items() if book.get("kind") == "table1"]
     if not stems:
         return [], set()
-    from benchmarks.table1 import markdown  # the report that command prints, from the ledger's summary
+    from benchmarks.pipeline.report import markdown  # the report table1.py prints, from the ledger's summary
 
     out = ["## Table 1: 6D goals, the paper's protocol", ""]
     for stem in stems:

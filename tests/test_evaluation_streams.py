@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from scipy.stats import binomtest, fisher_exact
 
-from benchmarks import table1
+from benchmarks.pipeline.protocol import SPLITS, protocol_episodes
+from benchmarks.pipeline.references import reference_episode
 from nonprehensile_gym.objects import load_object_set
 from nonprehensile_rl.evaluation import POLICY_STREAM, evaluate, policy_streams
 
@@ -35,7 +36,7 @@ class EndAfterFirstPoke(gym.Wrapper):
 
 def test_hacmans_exploration_at_the_first_poke_is_ten_percent_on_every_scale():
     objects = load_object_set("procedural44")
-    rows = table1.protocol_episodes({s: objects.names(s) for s in table1.SPLITS}, 60)["unseen_category"]
+    rows = protocol_episodes({s: objects.names(s) for s in SPLITS}, 60)["unseen_category"]
     env = EndAfterFirstPoke(gym.make("PoseAlign6D-v0", split="unseen_category", num_points=32, camera_resolution=32))
     explored = []
 
@@ -90,9 +91,9 @@ def test_the_references_draw_from_the_policy_branch(monkeypatch):
     monkeypatch.setattr(policies, "OracleSearchPolicy", RecordingPlanner)
     seed = 3964924996
     job = ("scripted_pusher", "PoseAlign6D-v0", "procedural44", "train", "bottle_01", seed, 32, 32, {})
-    table1.reference_episode(job)
+    reference_episode(job)
     with pytest.raises(StopIteration):
-        table1.reference_episode(("oracle_planner", *job[1:]))
+        reference_episode(("oracle_planner", *job[1:]))
     branch = np.random.default_rng(policy_streams(seed)[0]).bit_generator.state["state"]["state"]
     assert seen == {"pusher": branch, "planner": branch}
     assert branch != np.random.default_rng(seed).bit_generator.state["state"]["state"]

@@ -46,3 +46,28 @@ def test_no_module_imports_one_that_imports_it_back():
 
     circles = sorted(m for m in graph if m in reachable(m))
     assert not circles, f"modules on an import circle: {circles}"
+
+
+def _imports_of(path: Path) -> set[str]:
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+        elif isinstance(node, ast.Import):
+            names |= {alias.name for alias in node.names}
+    return names
+
+
+def test_scripts_and_experiments_never_import_each_other():
+    """Both are programs over the libraries (a trained model: ``nonprehensile_rl.models``)."""
+    for folder, other in (("scripts", "experiments"), ("experiments", "scripts")):
+        for path in sorted((ROOT / folder).glob("*.py")):
+            wrong = sorted(n for n in _imports_of(path) if n == other or n.startswith(other + "."))
+            assert not wrong, f"{folder}/{path.name} imports {wrong}"
+
+
+def test_the_programs_are_short_and_table1_is_a_command_line_over_its_pipeline():
+    lines = {p.relative_to(ROOT): len(p.read_text().splitlines())
+             for folder in ("benchmarks", "scripts", "experiments") for p in (ROOT / folder).rglob("*.py")}  # fmt: skip
+    assert not {str(p): n for p, n in lines.items() if n > 600}
+    assert lines[Path("benchmarks/table1.py")] <= 250

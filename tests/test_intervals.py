@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 from scipy.stats import binom
 
-from benchmarks import table1
 from benchmarks.intervals import holm, object_bootstrap, paired_comparison
+from benchmarks.pipeline.report import markdown
+from benchmarks.pipeline.summary import summarise
 
 
 def _pairs(both: int, first_only: int, second_only: int, neither: int) -> tuple[list, list]:
@@ -99,10 +100,10 @@ def test_the_summary_compares_single_evaluations_on_shared_episodes_with_holm():
     for run in book["runs"]:
         run["evaluation_code"] = {"package_version": "0.3.0"}
     book["references"]["scripted_pusher"]["config"]["package_version"] = "0.2.0"
-    summary = table1.summarise(book)
+    summary = summarise(book)
     assert [t["second"] for t in summary["paired"]] == ["HACMan seed 2", "HACMan seed 2"]
     assert summary["statistics"]["left_out_of_comparisons"] == ["scripted planar pusher"]
-    report = "\n".join(table1.markdown({**book, "summary": summary}))
+    report = "\n".join(markdown({**book, "summary": summary}))
     assert "| 0.2.0 (another version: not compared) |" in report
     assert "Left out (another package version than the table's" in report
 
@@ -112,9 +113,9 @@ def test_the_rows_pool_only_seeds_of_one_checkpoint_rule_and_carry_their_object_
 
     book = _book()
     book["runs"][0]["checkpoint_rule"], book["runs"][1]["checkpoint_rule"] = "reset", "snapshot"
-    rows = table1.summarise(book)["rows"]
+    rows = summarise(book)["rows"]
     assert [(r["label"], r["seeds"]) for r in rows[:2]] == [("HACMan (reset checkpoints)", [1]),
                                                              ("HACMan (snapshot checkpoints)", [2])]  # fmt: skip
     uc = rows[0]["splits"]["unseen_category"]  # 3 of 4 on objects c_00 (2 of 2), c_01 (1 of 1), d_00 (0 of 1)
     assert uc["objects"] == 3 and 0 <= uc["object_lo"] <= 0.75 <= uc["object_hi"] <= 1
-    assert "trained under the older checkpoint rule" in "\n".join(table1.markdown({**book, "summary": table1.summarise(book)}))
+    assert "trained under the older checkpoint rule" in "\n".join(markdown({**book, "summary": summarise(book)}))

@@ -22,15 +22,29 @@ import numpy as np
 import pytest
 
 from benchmarks import launchers, learning, table1
-from benchmarks.common import ROOT
+from benchmarks.common import ROOT, read_ledger, write_ledger
 from benchmarks.final_eval import wilson_interval
+from benchmarks.pipeline.evaluations import LEDGER_ONLY_NOTE, evaluation_code, training_jobs
+from benchmarks.pipeline.ledger import ledger_lock, merge_into, update_ledger
+from benchmarks.pipeline.protocol import (
+    ENV_ID,
+    PAPER,
+    SPLITS,
+    digest,
+    file_digest,
+    object_set_of,
+    protocol_episodes,
+)
+from benchmarks.pipeline.references import compare_episodes, reference_code, split_episodes
+from benchmarks.pipeline.report import markdown
+from benchmarks.pipeline.summary import summarise
 from nonprehensile_rl.evaluation import COUPLED_STREAMS
 
 NAMES = {"train": ["a_00", "a_01", "b_00"], "unseen_instance": ["a_02"], "unseen_category": ["c_00", "c_01"]}
 
 
 def test_the_protocol_takes_every_object_in_turn_with_seeds_of_split_object_and_repeat():
-    episodes = table1.protocol_episodes(NAMES, 5)
+    episodes = protocol_episodes(NAMES, 5)
     assert list(episodes) == ["train", "unseen_instance", "unseen_category"]
     assert [name for name, _ in episodes["train"]] == ["a_00", "a_01", "b_00", "a_00", "a_01"]
     # episode 4 of train: object 1 (a_01), repeat 1; split index 0
@@ -39,11 +53,11 @@ def test_the_protocol_takes_every_object_in_turn_with_seeds_of_split_object_and_
     seeds = [seed for rows in episodes.values() for _, seed in rows]
     assert len(set(seeds)) == len(seeds)  # no two episodes share a reset seed
     # a shorter protocol is a prefix of a longer one, and the same call gives the same episodes
-    assert {s: rows[:2] for s, rows in episodes.items()} == table1.protocol_episodes(NAMES, 2)
-    assert table1.digest(episodes) == table1.digest(table1.protocol_episodes(NAMES, 5))
-    assert table1.digest(episodes) != table1.digest(table1.protocol_episodes(NAMES, 4))
+    assert {s: rows[:2] for s, rows in episodes.items()} == protocol_episodes(NAMES, 2)
+    assert digest(episodes) == digest(protocol_episodes(NAMES, 5))
+    assert digest(episodes) != digest(protocol_episodes(NAMES, 4))
     with pytest.raises(ValueError, match="episodes"):
-        table1.protocol_episodes(NAMES, 0)
+        protocol_episodes(NAMES, 0)
 
 
 def test_the_protocol_file_is_what_the_agents_eval_protocol_reads(tmp_path):
@@ -51,7 +65,7 @@ def test_the_protocol_file_is_what_the_agents_eval_protocol_reads(tmp_path):
     from nonprehensile_rl.evaluation import read_protocol
 
     objects = load_object_set("procedural44")
-    episodes = table1.protocol_episodes({s: objects.names(s) for s in table1.SPLITS}, 200)
+    episodes = protocol_episodes({s: objects.names(s) for s in SPLITS}, 200)
     assert {s: len(v) for s, v in episodes.items()} == {"train": 200, "unseen_instance": 200, "unseen_category": 200}
     assert {n for n, _ in episodes["unseen_category"]} == set(objects.names("unseen_category"))
     path = tmp_path / "protocol.json"
@@ -99,7 +113,7 @@ def test_the_cpu_budget_runs_are_learning_pys_and_continue_them(tmp_path):
     --env-id PoseAlign6D-v0 --jobs 2 --checkpoint-every 2500` (preset cpu): the same run folders,
     flags and logs, so that either command continues the other's runs."""
     runs = _fake_runs(tmp_path)
-    mine = table1.training_jobs("cpu", ["hacman", "hysac"], [1], runs_dir=runs)
+    mine = training_jobs("cpu", ["hacman", "hysac"], [1], runs_dir=runs)
     assert mine == learning.train_jobs(["hacman", "hysac"], [1], "PoseAlign6D-v0", "cpu", 2500, runs_dir=runs)
     hacman, hysac = mine
     assert hacman.command() == [
@@ -109,7 +123,7 @@ def test_the_cpu_budget_runs_are_learning_pys_and_continue_them(tmp_path):
     assert hacman.cwd == tmp_path and hacman.log == runs / "learning_PoseAlign6D-v0_hacman_1.log"
     assert hysac.command() is None and hysac.skip_note() == "PoseAlign6D-v0__hysac__1__90: finished, skipped"
     with pytest.raises(ValueError, match="budget"):
-        table1.training_jobs("gpu", ["hacman"], [1])
+        training_jobs("gpu", ["hacman"], [1])
 
 
 def test_the_dry_run_prints_the_commands_and_writes_nothing(tmp_path):
@@ -149,12 +163,12 @@ def test_the_dry_run_plans_what_the_run_would_do_with_the_ledger(tmp_path):
     assert "hacman seed 1: after its run finishes" in text
     for mode in ("deterministic", "stochastic"):
         assert f"--eval-mode {mode}" in text and f"eval_hysac_1_{mode}_" in text
-    protocol = table1.protocol_episodes({s: learning_names(s) for s in table1.SPLITS}, 2)
+    protocol = protocol_episodes({s: learning_names(s) for s in SPLITS}, 2)
     splits = {s: {"objects": [r[0] for r in rows], "seeds": [r[1] for r in rows], "success": [0.0] * len(rows),
                   "distance": [0.1] * len(rows)} for s, rows in protocol.items()}  # fmt: skip
     record = {"agent": "hysac", "seed": 1, "precision": "fp32", "finished": True, "splits": splits,
-              "model_sha256": table1.file_digest(runs / "PoseAlign6D-v0__hysac__1__90" / "hysac.cleanrl_model"),
-              "protocol_sha256": table1.digest(protocol), "evaluation_code": table1.evaluation_code("hysac")}  # fmt: skip
+              "model_sha256": file_digest(runs / "PoseAlign6D-v0__hysac__1__90" / "hysac.cleanrl_model"),
+              "protocol_sha256": digest(protocol), "evaluation_code": evaluation_code("hysac")}  # fmt: skip
     elsewhere = {**record, "agent": "hacman", "seed": 2, "model_sha256": "0" * 12}  # trained on another machine
     (tmp_path / "ledger").mkdir()
     ledger = tmp_path / "ledger" / "table1_cpu.json"
@@ -162,14 +176,14 @@ def test_the_dry_run_plans_what_the_run_would_do_with_the_ledger(tmp_path):
     # coupled policy streams: evaluated again, saying why
     for field, value in (("package_version", "0.1.0"), ("code_sha256", "0" * 12), ("policy_streams", COUPLED_STREAMS)):
         made = {**record["evaluation_code"], field: value}
-        ledger.write_text(json.dumps({"env_id": table1.ENV_ID, "runs": [{**record, "evaluation_code": made}]}))
+        ledger.write_text(json.dumps({"env_id": ENV_ID, "runs": [{**record, "evaluation_code": made}]}))
         text = dry()
         assert "--eval-mode deterministic" in text and "reused" not in text
         assert f"hysac seed 1: the ledger's evaluations of this model were made by package {made['package_version']}, " \
                f"code {made['code_sha256']}, policy streams {made['policy_streams']}, not by this code" in text
-    ledger.write_text(json.dumps({"env_id": table1.ENV_ID, "runs": [record, elsewhere]}))
+    ledger.write_text(json.dumps({"env_id": ENV_ID, "runs": [record, elsewhere]}))
     text = dry("--seeds", "1", "2")
-    assert f"PoseAlign6D-v0 hacman seed 2: {table1.LEDGER_ONLY_NOTE}" in text  # its seed is not trained again
+    assert f"PoseAlign6D-v0 hacman seed 2: {LEDGER_ONLY_NOTE}" in text  # its seed is not trained again
     assert "hacman seed 2: the ledger's evaluations (its model is not here)" in text
     assert f"PoseAlign6D-v0 hysac seed 2: $ {sys.executable} {ROOT}/agents/hysac.py" in text
     assert "hysac seed 1: the deterministic evaluation of this model on this protocol is in the ledger, reused" in text
@@ -191,7 +205,7 @@ def test_the_dry_run_estimates_the_time_of_what_it_would_run(tmp_path):
             "--ledger-dir", str(tmp_path / "ledger"), "--episodes", "2", "--planner-episodes", "0", "--dry-run"]  # fmt: skip
 
     def dry(book: dict) -> str:
-        ledger.write_text(json.dumps({"env_id": table1.ENV_ID, **book}))
+        ledger.write_text(json.dumps({"env_id": ENV_ID, **book}))
         out = io.StringIO()
         with contextlib.redirect_stdout(out):
             table1.main(argv)
@@ -215,10 +229,10 @@ def test_a_reference_row_is_reused_only_under_the_package_version_code_and_strea
     runs = _fake_runs(tmp_path)
     argv = ["--budget", "cpu", "--agents", "hacman", "--seeds", "1", "--runs-dir", str(runs), "--no-train",
             "--ledger-dir", str(tmp_path / "ledger"), "--episodes", "2", "--planner-episodes", "0", "--dry-run"]  # fmt: skip
-    protocol = table1.protocol_episodes({s: learning_names(s) for s in table1.SPLITS}, 2)
-    config = {"env_id": table1.ENV_ID, "object_set": "procedural44", "num_points": 200, "camera_resolution": 128,
-              **table1.reference_code(), "protocol_sha256": table1.digest(protocol)}  # fmt: skip
-    assert set(table1.reference_code()) == {"package_version", "code_sha256", "policy_streams"}
+    protocol = protocol_episodes({s: learning_names(s) for s in SPLITS}, 2)
+    config = {"env_id": ENV_ID, "object_set": "procedural44", "num_points": 200, "camera_resolution": 128,
+              **reference_code(), "protocol_sha256": digest(protocol)}  # fmt: skip
+    assert set(reference_code()) == {"package_version", "code_sha256", "policy_streams"}
     splits = {s: {"objects": [r[0] for r in rows], "seeds": [r[1] for r in rows], "success": [0.0] * len(rows),
                   "distance": [0.1] * len(rows)} for s, rows in protocol.items()}  # fmt: skip
     (tmp_path / "ledger").mkdir()
@@ -226,14 +240,14 @@ def test_a_reference_row_is_reused_only_under_the_package_version_code_and_strea
     def dry(**changed):
         row = {"config": {**config, **changed}, "splits": splits}
         (tmp_path / "ledger" / "table1_cpu.json").write_text(
-            json.dumps({"env_id": table1.ENV_ID, "references": {"scripted_pusher": row}, "runs": []}))
+            json.dumps({"env_id": ENV_ID, "references": {"scripted_pusher": row}, "runs": []}))
         out = io.StringIO()
         with contextlib.redirect_stdout(out):
             table1.main(argv)
         return next(line for line in out.getvalue().splitlines() if line.startswith("scripted planar pusher"))
 
     assert dry() == "scripted planar pusher: 6 episodes, 6 cached in the ledger, 0 to run"
-    version = table1.reference_code()["package_version"]
+    version = reference_code()["package_version"]
     assert dry(package_version="0.1.0") == ("scripted planar pusher: 6 episodes, 0 cached in the ledger, 6 to run (the "
                                             f"ledger's were made under another package_version 0.1.0 -> {version}: "
                                             "not reused)")  # fmt: skip
@@ -249,7 +263,7 @@ def test_a_reference_row_is_reused_only_under_the_package_version_code_and_strea
 def learning_names(split: str) -> list[str]:
     from nonprehensile_gym.objects import load_object_set
 
-    return load_object_set(table1.object_set_of([])).names(split)
+    return load_object_set(object_set_of([])).names(split)
 
 
 def test_bad_arguments_are_named_with_their_allowed_values(tmp_path, capsys):
@@ -300,9 +314,9 @@ def _book() -> dict:
                          "train": split(tr, [1, 0], [0.02, 0.09], pokes=[3, 10], invalid_pokes=[0, 2])}}  # fmt: skip
     book = {"env_id": "PoseAlign6D-v0", "kind": "table1", "budget": "cpu", "budget_text": "the cpu budget",
             "command": "python benchmarks/table1.py --budget cpu", "machine": "m",
-            "protocol": {"episodes_per_split": 4, "sha256": "abc", "rule": "r"}, "paper": table1.PAPER,
+            "protocol": {"episodes_per_split": 4, "sha256": "abc", "rule": "r"}, "paper": PAPER,
             "episodes": episodes, "references": {"scripted_pusher": pusher}, "runs": runs}  # fmt: skip
-    book["summary"] = table1.summarise(book)
+    book["summary"] = summarise(book)
     return book
 
 
@@ -326,11 +340,11 @@ def test_the_summary_pools_seeds_and_splits_face_changes_categories_and_failures
     book = _book()  # seed 2 from before the final face was recorded: seed 1's failures only (30, 90 deg)
     for split in book["runs"][1]["splits"].values():
         del split["final_tilt_deg"]
-    book["summary"] = table1.summarise(book)
+    book["summary"] = summarise(book)
     f2 = book["summary"]["rows"][0]["failures"]
     assert (f2["on_goal_face"], f2["on_goal_face_of"], f2["n"]) == (1, 2, 4) and f["on_goal_face_of"] is None
-    assert "| HACMan | 4 | 15.0 [8.8, 22.5] | 1 | 4 | 1 of 2 |" in "\n".join(table1.markdown(book))
-    assert hacman["per_seed"]["2"]["train"]["k"] == 2 and hacman["paper"] == table1.PAPER["rows"]["hacman"]
+    assert "| HACMan | 4 | 15.0 [8.8, 22.5] | 1 | 4 | 1 of 2 |" in "\n".join(markdown(book))
+    assert hacman["per_seed"]["2"]["train"]["k"] == 2 and hacman["paper"] == PAPER["rows"]["hacman"]
     assert pusher["failures"]["invalid_poke_share"] == round(8 / 45, 4)
 
 
@@ -341,14 +355,14 @@ def test_a_diverged_episode_is_counted_as_such_and_left_out_of_the_distances():
     hacman["unseen_category"].update(distance=[0.01, 0.02, 194.0, 0.02],
                                      physics_error=["", "", "object left the bin (position [0.9, 0.0, 194.4] m)", ""])
     hacman["train"]["physics_error"] = ["", ""]
-    f = table1.summarise(book)["rows"][0]["failures"]
+    f = summarise(book)["rows"][0]["failures"]
     assert f["diverged"] is None  # seed 2 does not record it: not counted as zero
     for s in book["runs"][1]["splits"].values():
         s["physics_error"] = [""] * len(s["success"])
-    f = table1.summarise(book)["rows"][0]["failures"]
+    f = summarise(book)["rows"][0]["failures"]
     assert (f["n"], f["diverged"], f["near_miss"], f["needs_face_change"]) == (4, 1, 0, 4)
     assert f["median_cm"] == round(100 * float(np.median([0.3, 0.1, 0.2])), 2)  # not the 194 m
-    report = "\n".join(table1.markdown({**book, "summary": table1.summarise(book)}))
+    report = "\n".join(markdown({**book, "summary": summarise(book)}))
     assert "| invalid pokes | diverged |" in report and "not recorded | 1 |" in report
     pusher = next(line for line in report.splitlines() if line.startswith("| scripted planar pusher | 4 |"))
     assert pusher.endswith("| 0.18 | not recorded |")  # its records lack the field
@@ -362,15 +376,15 @@ def test_commands_that_write_the_ledger_at_once_keep_each_others_rows(tmp_path):
     header = {k: book[k] for k in ("env_id", "kind", "budget", "budget_text", "command", "machine", "protocol", "paper")}
     protocol = {s: [e[:2] for e in rows] for s, rows in book["episodes"].items()}
     first, second = ({("hacman", r["seed"], "fp32"): r} for r in book["runs"])
-    write = lambda rows: table1.write_ledger(ledger, table1.merge_into(table1.read_ledger(ledger, "PoseAlign6D-v0"),
-                                                                       header, rows, book["references"], protocol, {}))
-    table1.write_ledger(ledger, {**header, "episodes": book["episodes"], "runs": []})
+    write = lambda rows: update_ledger(ledger, "PoseAlign6D-v0", tmp_path / "work",
+                                       lambda current: merge_into(current, header, rows, book["references"], protocol, {}))
+    write_ledger(ledger, {**header, "episodes": book["episodes"], "runs": []})
     write(first)
     write(second)  # started before the first was written: its own reading of the ledger had neither
-    after = table1.read_ledger(ledger, "PoseAlign6D-v0")
+    after = read_ledger(ledger, "PoseAlign6D-v0")
     assert [r["seed"] for r in after["runs"]] == [1, 2] and after["summary"]["rows"][0]["seeds"] == [1, 2]
     assert after["episodes"] == book["episodes"]
-    with table1.ledger_lock(tmp_path / "work"):  # the lock is exclusive: a second taker waits
+    with ledger_lock(tmp_path / "work"):  # the lock is exclusive: a second taker waits
         code = ("import fcntl, sys; f = open(sys.argv[1], 'w');"
                 "sys.exit(0 if fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB) is None else 1)")
         taken = subprocess.run([sys.executable, "-c", code, str(tmp_path / "work" / "ledger.lock")])
@@ -379,27 +393,27 @@ def test_commands_that_write_the_ledger_at_once_keep_each_others_rows(tmp_path):
 
 
 def test_an_evaluation_again_says_which_episodes_differ(capsys):
-    before = table1.split_episodes(_book()["runs"][0]["splits"])
-    assert table1.compare_episodes("hacman seed 1", before, dict(before))
+    before = split_episodes(_book()["runs"][0]["splits"])
+    assert compare_episodes("hacman seed 1", before, dict(before))
     assert "the 6 episodes evaluated again repeat the ledger's" in capsys.readouterr().out
     now = dict(before)
     key = next(iter(now))
     now[key] = {"success": 1 - now[key]["success"], "distance": now[key]["distance"]}
-    assert not table1.compare_episodes("hacman seed 1", before, now)
+    assert not compare_episodes("hacman seed 1", before, now)
     assert "1 of 6 episodes evaluated again DIFFER" in capsys.readouterr().out
 
 
 def test_a_row_evaluated_on_another_protocol_is_named_not_pooled():
     book = _book()
     book["runs"][1]["protocol_sha256"] = "older"
-    summary = table1.summarise(book)
+    summary = summarise(book)
     assert summary["rows"][0]["seeds"] == [1] and summary["other_protocol"] == ["hacman seed 2 (fp32)"]
     assert "not in the table (run the command again with their seeds): hacman seed 2 (fp32)." in "\n".join(
-        table1.markdown({**book, "summary": summary}))
+        markdown({**book, "summary": summary}))
 
 
 def test_the_report_is_in_the_papers_layout_with_the_papers_numbers_labelled():
-    text = "\n".join(table1.markdown(_book()))
+    text = "\n".join(markdown(_book()))
     header = next(line for line in text.splitlines() if line.startswith("| method | seeds"))
     assert header == ("| method | seeds | unseen category | train | paper: unseen category | "
                       "paper: unseen instance | package |")  # no unseen instance episodes in this ledger  # fmt: skip
@@ -422,7 +436,7 @@ def test_the_results_page_renders_a_table1_ledger_and_nothing_without_one():
     assert "## Table 1: 6D goals" not in without
     page = results_page.page({**books, "table1_cpu": _book()})
     assert "## Table 1: 6D goals, the paper's protocol" in page and "Ledger: `table1_cpu.json`." in page
-    assert "\n".join(table1.markdown(_book())[4:8]) in page
+    assert "\n".join(markdown(_book())[4:8]) in page
 
 
 def test_the_local_launcher_runs_each_job_once_and_reports_its_status(tmp_path):
