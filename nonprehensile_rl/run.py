@@ -258,7 +258,7 @@ class Run:
                 resume["num_updates"],
                 resume["update_credit"],
             )
-            self.physics_errors = resume.get("physics_errors", 0)  # checkpoints before the counter: 0
+            self.physics_errors = resume.get("physics_errors", 0)  # a checkpoint without the counter: none counted
             self.rng.bit_generator.state = resume["numpy_rng"]
             torch.set_rng_state(resume["torch_rng"])
             if resume.get("cuda_rng") is not None and self.device.type == "cuda":
@@ -469,7 +469,7 @@ class Run:
         {"losses": [record per update], "eval": [(step, results)], "run_dir", "updates_per_second",
         "env_steps_per_second", "physics_errors" (training episodes a diverged simulation ended)}."""
         args = self.args
-        self._restore_signals()  # a signal during the final evaluation stops the run as before
+        self._restore_signals()  # Ctrl-C during the final evaluation: KeyboardInterrupt (cli.main: one line)
         self.progress.close()
         self.eval_history.append((self.global_step, log_eval(self.evaluate(), self.writer, self.global_step)))
         if args.save_model:
