@@ -378,8 +378,10 @@ def summary(books: dict) -> list[str]:
     cube_rates = [c["train"][0] / c["train"][1] for (_, precision, _), c in cube.items() if precision == "bf16"]
     planar_rates = [p[s][0] / p[s][1] for (_, precision, _), p in planar.items() if precision == "bf16"
                     for s in HEADLINE_SPLITS]  # fmt: skip
-    unseen = scripted(books, "the same, unseen instances")
-    pusher_planar = [float(x) for x in [*(unseen or "").split(" / "), scripted(books, "PoseAlignPlanar-v0 as registered")]
+    version = learning_version(books)  # the pusher on the learning runs' physics
+    unseen = scripted(books, "the same, unseen instances", version)
+    pusher_planar = [float(x) for x in [*(unseen or "").split(" / "),
+                                        scripted(books, "PoseAlignPlanar-v0 as registered", version)]
                      if x and x != "None"]  # fmt: skip
     text = ("**What this page shows.** The reference agents' final models, trained with `--preset cpu` (a tiny "
             "PointNet, 200 + 200 points, 50k env steps, on shared 2-core CPU machines), beside a scripted planar "
@@ -388,7 +390,7 @@ def summary(books: dict) -> list[str]:
             "category, unseen instance, train). The paper's own budget, 200k env steps with PointNet++ on a GPU, "
             "is not measured here. ")
     text += (f"On the cube the learned agents succeed in {_span(cube_rates)} of episodes (the pusher "
-             f"{scripted(books, 'cube-planar') or '-'}); with planar goals on the 44 objects in {_span(planar_rates)} "
+             f"{scripted(books, 'cube-planar', version) or '-'}); with planar goals on the 44 objects in {_span(planar_rates)} "
              f"per split (the pusher {_span(pusher_planar)}).")  # fmt: skip
     book = books.get(HEADLINE_TABLE1)
     if book:
