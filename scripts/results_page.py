@@ -324,8 +324,7 @@ def final_section(books: dict, env_id: str) -> list[str]:
 
 
 def of_version(books: dict, stem: str, version: str) -> dict:
-    """The ledger ``stem`` as measured on package ``version``: ``stem.json`` when it is of that
-    version, else the superseded ``stem_<version>.json`` kept beside it ({} when neither is)."""
+    """Ledger ``stem`` of package ``version``: ``stem.json``, else ``stem_<version>.json`` ({} if neither)."""
     book = books.get(stem, {})
     return book if book.get("package_version") == version else books.get(f"{stem}_{version}", {})
 

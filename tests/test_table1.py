@@ -224,8 +224,8 @@ def test_the_dry_run_estimates_the_time_of_what_it_would_run(tmp_path):
 
 def test_a_reference_row_is_reused_only_under_the_package_version_code_and_streams_that_made_it(tmp_path, monkeypatch):
     """The pusher's cached episodes count only where the ledger's row was made with this configuration,
-    package version, code digest of nonprehensile_gym and policy-stream rule; a row of 0.2.0 physics
-    is run again under 0.3.0, and the dry run says why."""
+    package version, code digest of nonprehensile_gym and policy-stream rule; a row of this package's
+    physics is run again under the next version's, and the dry run says why."""
     runs = _fake_runs(tmp_path)
     argv = ["--budget", "cpu", "--agents", "hacman", "--seeds", "1", "--runs-dir", str(runs), "--no-train",
             "--ledger-dir", str(tmp_path / "ledger"), "--episodes", "2", "--planner-episodes", "0", "--dry-run"]  # fmt: skip
@@ -256,8 +256,8 @@ def test_a_reference_row_is_reused_only_under_the_package_version_code_and_strea
     # after a physics change the package version moves, whatever the code digest says
     import benchmarks.common
 
-    monkeypatch.setattr(benchmarks.common, "package_version", lambda: "0.3.0")
-    assert f"package_version {version} -> 0.3.0" in dry()
+    monkeypatch.setattr(benchmarks.common, "package_version", lambda: "99.0.0")
+    assert f"package_version {version} -> 99.0.0" in dry()
 
 
 def learning_names(split: str) -> list[str]:
