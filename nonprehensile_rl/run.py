@@ -46,6 +46,7 @@ from nonprehensile_rl.buffer import ReplayBuffer, fit_buffer_size, store_transit
 from nonprehensile_rl.cli import native_bf16
 from nonprehensile_rl.envs import make_vector_env, vector_restore, vector_snapshot
 from nonprehensile_rl.evaluation import evaluate, log_eval, print_eval_table, read_protocol
+from nonprehensile_rl.memory import keep_freed_memory
 from nonprehensile_rl.pointnet import cloud_geometry
 
 os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # deterministic cuBLAS (read at its first call)
@@ -149,6 +150,7 @@ class Run:
         self.rng = np.random.default_rng(args.seed)  # actions and batch sampling
         if args.torch_threads:
             torch.set_num_threads(args.torch_threads)
+        keep_freed_memory()  # no page faults on the update's large blocks (nonprehensile_rl/memory.py)
         self.device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
         if args.bf16 and self.device.type == "cpu" and not native_bf16():  # e.g. a bf16 run resumed elsewhere
             print("warning: bf16 autocast on a CPU without native bf16 is emulated, ~10x slower: pass --no-bf16")
