@@ -37,7 +37,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from nonprehensile_rl.blocks import Mish, SinusoidalPosEmb
+from nonprehensile_rl.blocks import Linear, Mish, SinusoidalPosEmb
 from nonprehensile_rl.cli import RunArgs, parse_args
 from nonprehensile_rl.envs import to_tensor
 from nonprehensile_rl.pointnet import Backbone, Head, cloud_geometry
@@ -167,15 +167,15 @@ class ConsistencyMotion(nn.Module):
     def __init__(self, feature_dim: int, widths: tuple[int, ...], steps: int, min_std: float):
         super().__init__()
         self.steps, self.min_std, self.sigmas = steps, min_std, karras_sigmas(steps)
-        self.time_mlp = nn.Sequential(SinusoidalPosEmb(16), nn.Linear(16, 32), Mish(), nn.Linear(32, 16))
-        self.cond = nn.Linear(feature_dim, widths[0])  # the f part of the first layer (with its bias)
-        self.inp_x = nn.Linear(3, widths[0], bias=False)  # the c_in x part
-        self.inp_t = nn.Linear(16, widths[0], bias=False)  # the emb(c_noise) part
+        self.time_mlp = nn.Sequential(SinusoidalPosEmb(16), Linear(16, 32), Mish(), Linear(32, 16))
+        self.cond = Linear(feature_dim, widths[0])  # the f part of the first layer (with its bias)
+        self.inp_x = Linear(3, widths[0], bias=False)  # the c_in x part
+        self.inp_t = Linear(16, widths[0], bias=False)  # the emb(c_noise) part
         layers: list[nn.Module] = [Mish()]
         for i in range(len(widths) - 1):
-            layers += [nn.Linear(widths[i], widths[i + 1]), Mish()]
+            layers += [Linear(widths[i], widths[i + 1]), Mish()]
         self.mid = nn.Sequential(*layers)
-        self.out = nn.Linear(widths[-1], 6)
+        self.out = Linear(widths[-1], 6)
 
     def consistency_map(self, x, sigma: float, cond) -> tuple[torch.Tensor, torch.Tensor]:
         """f_theta(x, sigma) (..., 3) float32 (unclipped) and the raw log-std (..., 3) of the Gaussian

@@ -36,7 +36,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from nonprehensile_rl.blocks import Mish, SinusoidalPosEmb
+from nonprehensile_rl.blocks import Linear, Mish, SinusoidalPosEmb
 from nonprehensile_rl.cli import RunArgs, parse_args
 from nonprehensile_rl.envs import to_tensor
 from nonprehensile_rl.pointnet import Backbone, Head, cloud_geometry
@@ -178,15 +178,15 @@ class DiffusionMotion(nn.Module):
     ):
         super().__init__()
         self.K, self.min_std, self.learn_std = K, min_std, learn_std
-        self.time_mlp = nn.Sequential(SinusoidalPosEmb(16), nn.Linear(16, 32), Mish(), nn.Linear(32, 16))
-        self.cond = nn.Linear(feature_dim, widths[0])  # the f part of the first layer (with its bias)
-        self.inp_x = nn.Linear(3, widths[0], bias=False)  # the a^k part
-        self.inp_t = nn.Linear(16, widths[0], bias=False)  # the emb(k) part
+        self.time_mlp = nn.Sequential(SinusoidalPosEmb(16), Linear(16, 32), Mish(), Linear(32, 16))
+        self.cond = Linear(feature_dim, widths[0])  # the f part of the first layer (with its bias)
+        self.inp_x = Linear(3, widths[0], bias=False)  # the a^k part
+        self.inp_t = Linear(16, widths[0], bias=False)  # the emb(k) part
         layers: list[nn.Module] = [Mish()]
         for i in range(len(widths) - 1):
-            layers += [nn.Linear(widths[i], widths[i + 1]), Mish()]
+            layers += [Linear(widths[i], widths[i + 1]), Mish()]
         self.mid = nn.Sequential(*layers)
-        self.out = nn.Linear(widths[-1], 6)
+        self.out = Linear(widths[-1], 6)
         for name, t in vp_schedule(K).items():
             self.register_buffer(name, t)
 

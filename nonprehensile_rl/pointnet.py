@@ -17,8 +17,9 @@ returns one feature per object point, (B, N, F).
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
+
+from nonprehensile_rl.blocks import MLP, linear
 
 NET_PRESETS = {
     # HACMan's widths: SA radii 0.2 / 0.4 (normalised units), FPS ratios 0.2 / 0.25, 128-d features
@@ -47,13 +48,15 @@ SA_RATIOS, SA_RADII, MAX_NEIGHBOURS, KNN = (0.2, 0.25), (0.2, 0.4), 64, 3
 IN_FEATURES = 4  # per point: object mask (1) and goal flow (3)
 
 
-def mlp(sizes: tuple[int, ...], last_act: bool = True) -> nn.Sequential:
+def mlp(sizes: tuple[int, ...], last_act: bool = True) -> MLP:
+    """Linear + ReLU layers (an nn.Sequential: its state_dict keys are 0.weight, 0.bias, 2.weight, ...),
+    each pair computed as one oneDNN product with its ReLU on a CPU (blocks.MLP)."""
     layers = []
     for i in range(len(sizes) - 1):
         layers.append(nn.Linear(sizes[i], sizes[i + 1]))
         if i < len(sizes) - 2 or last_act:
             layers.append(nn.ReLU())
-    return nn.Sequential(*layers)
+    return MLP(*layers)
 
 
 def concat_global(
@@ -66,7 +69,7 @@ def concat_global(
         return layers(torch.cat([local, glob[:, None].expand(-1, local.shape[1], -1)], -1))
     first = layers[0]
     w_local, w_glob = first.weight[:, : local.shape[-1]], first.weight[:, local.shape[-1] :]
-    h = F.linear(local, w_local) + F.linear(glob, w_glob, first.bias)[:, None]
+    h = linear(local, w_local) + linear(glob, w_glob, first.bias)[:, None]
     return layers[1:](h)
 
 
@@ -306,5 +309,5 @@ class Head(nn.Module):
     def forward(self, x):
         h = self.hidden(x)
         with torch.autocast(h.device.type, enabled=False):
-            return self.out(h.float())
+            return linear(h.float(), self.out.weight, self.out.bias)
 

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import torch
 
-from nonprehensile_rl.blocks import Mish
+from torch import nn
+
+from nonprehensile_rl.blocks import MLP, Linear, Mish
 
 
 def test_mish_is_nn_mish_in_value_and_gradient():
@@ -29,3 +31,65 @@ def test_mish_is_nn_mish_in_value_and_gradient():
         y = Mish()(a)
     assert y.grad_fn is None and torch.equal(y, ya.detach())
     assert not list(Mish().parameters())  # so the swap for nn.Mish keeps every saved model's state_dict
+
+
+def _mlp_pair(sizes, last_relu=True):
+    torch.manual_seed(0)
+    layers = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2 or last_relu:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers), MLP(*layers)
+
+
+def test_onednn_mlp_is_linear_and_relu_in_value_and_gradient():
+    """MLP (each Linear + ReLU one oneDNN product with its post-op, the backward's products
+    through oneDNN too) is nn.Sequential(Linear, ReLU, ...) to float32 rounding in values and in
+    every gradient, with the same parameters and state_dict keys; under bf16 autocast it is bf16
+    out, as autocast's Linear, and bit for bit its values and gradients; a 3-d input keeps its
+    leading dimensions; an input in float64 takes F.linear (gradcheck)."""
+    for sizes, last_relu in (((7, 64, 128), True), ((67, 128, 128, 1), False), ((384, 128, 64), True)):
+        ref, fast = _mlp_pair(sizes, last_relu)
+        assert list(ref.state_dict()) == list(fast.state_dict())
+        for bf16 in (False, True):
+            x = torch.randn(8, 50, sizes[0], requires_grad=True)
+            grads = []
+            for net in (ref, fast):
+                x.grad = None
+                net.zero_grad()
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                    y = net(x)
+                y.float().square().sum().backward()
+                grads.append((y, x.grad.clone(), [p.grad.clone() for p in net.parameters()]))
+            (ya, ga, pa), (yb, gb, pb) = grads
+            assert ya.shape == yb.shape == (8, 50, sizes[-1]) and ya.dtype == yb.dtype
+            if bf16:
+                assert torch.equal(ya, yb) and torch.equal(ga, gb) and all(map(torch.equal, pa, pb))
+            else:
+                torch.testing.assert_close(yb, ya, rtol=1e-5, atol=1e-6)
+                torch.testing.assert_close(gb, ga, rtol=1e-5, atol=1e-6)
+                for p, q in zip(pb, pa):
+                    torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-5)
+    _, fast = _mlp_pair((5, 6, 3))
+    x = torch.randn(4, 5, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(fast.double(), (x,))
+    with torch.no_grad():  # no graph kept
+        assert fast(x).grad_fn is None
+
+
+def test_onednn_linear_is_nn_linear():
+    """Linear (the chains' layers) is nn.Linear: the same initialisation draws, parameters and keys,
+    and its output and gradients to float32 rounding, without a bias too."""
+    for bias in (True, False):
+        torch.manual_seed(1)
+        a = nn.Linear(16, 32, bias=bias)
+        torch.manual_seed(1)
+        b = Linear(16, 32, bias=bias)
+        assert all(map(torch.equal, a.state_dict().values(), b.state_dict().values()))
+        x = torch.randn(3, 7, 16, requires_grad=True)
+        ya, yb = a(x), b(x)
+        torch.testing.assert_close(yb, ya, rtol=1e-5, atol=1e-6)
+        (gxa, gwa), (gxb, gwb) = (torch.autograd.grad(y.square().sum(), (x, m.weight)) for y, m in ((ya, a), (yb, b)))
+        torch.testing.assert_close(gxb, gxa, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(gwb, gwa, rtol=1e-5, atol=1e-5)
