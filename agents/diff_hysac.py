@@ -362,14 +362,14 @@ def train(args: Args) -> dict:
     qf_target = copy.deepcopy(qf)  # SAC has no target actor
     for p in qf_target.parameters():
         p.requires_grad_(False)
-    q_optimizer = torch.optim.Adam(qf.parameters(), lr=args.q_lr)
-    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.policy_lr)
+    q_optimizer = torch.optim.Adam(qf.parameters(), lr=args.q_lr, foreach=True)
+    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.policy_lr, foreach=True)
 
     # Automatic entropy tuning: one temperature per entropy term, each with its own target
     target_loc = args.target_entropy_loc_scale * float(np.log(N))
     log_alpha_loc = torch.tensor(float(np.log(args.alpha_loc)), device=device, requires_grad=True)
     log_alpha_m = torch.tensor(float(np.log(args.alpha_m)), device=device, requires_grad=True)
-    a_optimizer = torch.optim.Adam([log_alpha_loc, log_alpha_m], lr=args.alpha_lr)
+    a_optimizer = torch.optim.Adam([log_alpha_loc, log_alpha_m], lr=args.alpha_lr, foreach=True)
     run.banner(actor.backbone, f"K = {args.diffusion_steps} denoising steps")
 
     def policy(points, flow, rng):  # what evaluation runs: rng None the deterministic policy, else a sample
@@ -482,9 +482,10 @@ def train(args: Args) -> dict:
                 record["alpha_loc"], record["alpha_m"] = alpha_loc, alpha_m
 
             if update % args.target_network_frequency == 0:  # Polyak averaging
-                with torch.no_grad():
-                    for param, target_param in zip(qf.parameters(), qf_target.parameters()):
-                        target_param.data.mul_(1 - args.tau).add_(args.tau * param.data)
+                with torch.no_grad():  # theta' <- (1 - tau) theta' + tau theta, all tensors in one call each
+                    targets = list(qf_target.parameters())
+                    torch._foreach_mul_(targets, 1 - args.tau)
+                    torch._foreach_add_(targets, torch._foreach_mul(list(qf.parameters()), args.tau))
             run.log(record)
 
         run.end_step()  # charts, evaluation, checkpoint

@@ -289,8 +289,8 @@ def train(args: Args) -> dict:
     actor_target, qf_target = copy.deepcopy(actor), copy.deepcopy(qf)
     for p in (*actor_target.parameters(), *qf_target.parameters()):
         p.requires_grad_(False)
-    q_optimizer = torch.optim.Adam(qf.parameters(), lr=args.q_lr)
-    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.policy_lr)
+    q_optimizer = torch.optim.Adam(qf.parameters(), lr=args.q_lr, foreach=True)
+    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.policy_lr, foreach=True)
     run.banner(actor.backbone, f"K = {args.diffusion_steps} denoising steps")
 
     def policy(points, flow, rng):  # what evaluation runs: rng None the deterministic rule, else the explored one
@@ -374,11 +374,13 @@ def train(args: Args) -> dict:
                 record["location_entropy"] = -(weights * torch.log(weights + 1e-12)).sum(-1).mean().item()
 
             if update % args.target_network_frequency == 0:  # Polyak averaging
-                with torch.no_grad():
-                    for param, target_param in zip(qf.parameters(), qf_target.parameters()):
-                        target_param.data.mul_(1 - args.tau).add_(args.tau * param.data)
-                    for param, target_param in zip(actor.parameters(), actor_target.parameters()):
-                        target_param.data.mul_(1 - args.tau).add_(args.tau * param.data)
+                with torch.no_grad():  # theta' <- (1 - tau) theta' + tau theta, all tensors in one call each
+                    targets = list(qf_target.parameters())
+                    torch._foreach_mul_(targets, 1 - args.tau)
+                    torch._foreach_add_(targets, torch._foreach_mul(list(qf.parameters()), args.tau))
+                    targets = list(actor_target.parameters())
+                    torch._foreach_mul_(targets, 1 - args.tau)
+                    torch._foreach_add_(targets, torch._foreach_mul(list(actor.parameters()), args.tau))
             run.log(record)
 
         run.end_step()  # charts, evaluation, checkpoint
