@@ -46,7 +46,6 @@ from torch.utils._python_dispatch import TorchDispatchMode
 
 from benchmarks.common import HYBRID_AGENTS, cpu_name, in_scratch_folder, load_agent
 from nonprehensile_rl import run as run_module
-from nonprehensile_rl.blocks import onednn_linear
 from nonprehensile_rl.cli import parse_args
 
 MATMUL = {"aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm", "aten::_mkldnn_matmul", "mkldnn::_linear_pointwise",
@@ -171,6 +170,8 @@ def profile_agent(name: str, precision: str, updates: int, extra: list[str] = ()
     """The operator profile (of the fastest policy-frequency cycle), FLOPs and matrix-product shapes
     of ``updates`` updates."""
     agent = load_agent(name)
+    pf = short_run_args(agent, precision, updates, list(extra)).policy_frequency
+    updates = -(-updates // pf) * pf  # whole policy-frequency cycles: the FLOPs of an average update
     shapes: dict = {}
     with counted_updates(shapes):
         quiet_train(agent, short_run_args(agent, precision, updates, list(extra)))
@@ -182,7 +183,6 @@ def profile_agent(name: str, precision: str, updates: int, extra: list[str] = ()
     events = prof.events()
     marks = [e for e in events if e.name == "update" and e.cpu_children]  # not the generator's end
     # on a shared machine some updates are preempted: keep the fastest policy-frequency cycle
-    pf = short_run_args(agent, precision, updates, list(extra)).policy_frequency
     cycles = [marks[i : i + pf] for i in range(0, len(marks) - pf + 1, pf)]
     kept = min(cycles, key=lambda c: sum(e.cpu_time_total for e in c))
     kept_ids = {id(e) for e in kept}
@@ -221,6 +221,8 @@ def gemm_ms(shapes: dict[tuple, float], repeats: int = 20) -> float:
     (m, k, n), dtype and memory layout (an operand transposed or not), each timed as torch.mm
     (torch.bmm for a batch) and as oneDNN's linear, the faster of the two and the fastest of
     ``repeats`` calls (thread CPU time): this core's rate on the update's own shapes."""
+    from nonprehensile_rl.blocks import onednn_linear  # here: a checkout before it can be profiled too
+
     total = 0.0
     for (_, batch, m, k, n, dtype, a_t, b_t), count in shapes.items():
         a = torch.randn(batch, k, m).to(dtype).transpose(1, 2) if a_t else torch.randn(batch, m, k).to(dtype)
@@ -247,6 +249,7 @@ def main():
     parser.add_argument("--precision", nargs="+", default=["fp32", "bf16"], choices=["fp32", "bf16"])
     parser.add_argument("--updates", type=int, default=8, help="profiled updates per agent and precision")
     parser.add_argument("--top", type=int, default=0, help="print the K operators with the most self time")
+    parser.add_argument("--no-gemm", dest="gemm", action="store_false", help="skip the GEMM rate (it needs oneDNN's linear)")
     a = parser.parse_args()
     torch.set_num_threads(1)
     print(f"{cpu_name()}, torch {torch.__version__}, 1 thread, --preset cpu (tiny net, 200 + 200 points, batch 64)")
@@ -256,7 +259,7 @@ def main():
     for precision in a.precision:
         for name in a.agents:
             p = profile_agent(name, precision, a.updates)
-            alone = gemm_ms(p["shapes"])
+            alone = gemm_ms(p["shapes"]) if a.gemm else float("nan")
             gflop = p["flop"] / 1e9
             rows.append([name, precision, f"{p['ms']:.0f}", *(f"{100 * p['categories'].get(c, 0):.0f} %" for c in CATEGORIES),
                          f"{gflop:.2f}", f"{gflop / p['ms'] * 1e3:.0f}", f"{gflop / p['matmul_ms'] * 1e3:.0f}",
