@@ -114,13 +114,14 @@ ONEDNN = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_li
 
 
 def linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None, relu: bool = False) -> torch.Tensor:
-    """F.linear(x, weight, bias), then F.relu if relu, on any leading dimensions of x (..., K): on
-    a CPU through oneDNN (``LinearFunction``), under bf16 autocast in bf16 as autocast would run
-    it; elsewhere (a GPU, float64) F.linear itself."""
+    """F.linear(x, weight, bias), then F.relu if relu, on any leading dimensions of x (..., K): in
+    float32 on a CPU through oneDNN (``LinearFunction``); elsewhere (bf16 autocast, where ATen's
+    product is already oneDNN's and measured faster in an update than this path; a GPU; float64)
+    F.linear itself."""
     dtype = x.dtype
     if x.device.type == "cpu" and torch.is_autocast_enabled("cpu"):
         dtype = torch.get_autocast_dtype("cpu")
-    if not (ONEDNN and x.device.type == "cpu" and dtype in (torch.float32, torch.bfloat16)):
+    if not (ONEDNN and x.device.type == "cpu" and dtype == torch.float32):  # bf16: autocast's own path
         y = F.linear(x, weight, bias)
         return F.relu(y) if relu else y
     x, weight = x.to(dtype), weight.to(dtype)

@@ -46,8 +46,8 @@ def _mlp_pair(sizes, last_relu=True):
 def test_onednn_mlp_is_linear_and_relu_in_value_and_gradient():
     """MLP (each Linear + ReLU one oneDNN product with its post-op, the backward's products
     through oneDNN too) is nn.Sequential(Linear, ReLU, ...) to float32 rounding in values and in
-    every gradient, with the same parameters and state_dict keys; under bf16 autocast it is bf16
-    out, as autocast's Linear, and bit for bit its values and gradients; a 3-d input keeps its
+    every gradient, with the same parameters and state_dict keys; under bf16 autocast (autocast's
+    own Linear) bit for bit its values and gradients; a 3-d input keeps its
     leading dimensions; an input in float64 takes F.linear (gradcheck)."""
     for sizes, last_relu in (((7, 64, 128), True), ((67, 128, 128, 1), False), ((384, 128, 64), True)):
         ref, fast = _mlp_pair(sizes, last_relu)
