@@ -1,9 +1,8 @@
-"""The chain agents' shared blocks (nonprehensile_rl.blocks)."""
+"""The agents' shared blocks (nonprehensile_rl.blocks): the chains' Mish, every agent's oneDNN Linear."""
 
 from __future__ import annotations
 
 import torch
-
 from torch import nn
 
 from nonprehensile_rl.blocks import MLP, Linear, Mish
