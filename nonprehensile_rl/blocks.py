@@ -1,5 +1,7 @@
-"""Small blocks that the diffusion and consistency motion policies share: Mish (with a faster
-CPU kernel than ATen's) and the sinusoidal embedding of the step or noise level."""
+"""Small blocks that the agents share: Mish (with a faster CPU kernel than ATen's) and the
+sinusoidal embedding of the step or noise level of the diffusion and consistency motion policies,
+and the Linear layers of every network (``linear``, ``Linear``, ``MLP``), whose float32 products
+run through oneDNN on a CPU."""
 
 from __future__ import annotations
 
