@@ -403,7 +403,7 @@ GROUPS = (
      ("stand_up.png", "cube_side.png", "cup_righted.png")),
     ("What a poke can do", ("primitive", "primitive_categories_procedural44"), ()),
     ("Speed", ("env_speed", "policy_speed_bf16", "policy_speed_fp32", "agent_speed", "network_speed",
-               "object_library"), ()),
+               "learner_speed", "object_library"), ()),
 )
 
 
