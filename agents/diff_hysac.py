@@ -36,7 +36,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from nonprehensile_rl.blocks import Mish, SinusoidalPosEmb
+from nonprehensile_rl.blocks import Linear, Mish, SinusoidalPosEmb
 from nonprehensile_rl.cli import RunArgs, main
 from nonprehensile_rl.envs import to_tensor
 from nonprehensile_rl.pointnet import Backbone, Head, cloud_geometry
@@ -162,15 +162,15 @@ class DiffusionMotion(nn.Module):
     ):
         super().__init__()
         self.K, self.min_std, self.learn_std = K, min_std, learn_std
-        self.time_mlp = nn.Sequential(SinusoidalPosEmb(16), nn.Linear(16, 32), Mish(), nn.Linear(32, 16))
-        self.cond = nn.Linear(feature_dim, widths[0])  # the f part of the first layer (with its bias)
-        self.inp_x = nn.Linear(3, widths[0], bias=False)  # the a^k part
-        self.inp_t = nn.Linear(16, widths[0], bias=False)  # the emb(k) part
+        self.time_mlp = nn.Sequential(SinusoidalPosEmb(16), Linear(16, 32), Mish(), Linear(32, 16))
+        self.cond = Linear(feature_dim, widths[0])  # the f part of the first layer (with its bias)
+        self.inp_x = Linear(3, widths[0], bias=False)  # the a^k part
+        self.inp_t = Linear(16, widths[0], bias=False)  # the emb(k) part
         layers: list[nn.Module] = [Mish()]
         for i in range(len(widths) - 1):
-            layers += [nn.Linear(widths[i], widths[i + 1]), Mish()]
+            layers += [Linear(widths[i], widths[i + 1]), Mish()]
         self.mid = nn.Sequential(*layers)
-        self.out = nn.Linear(widths[-1], 6)
+        self.out = Linear(widths[-1], 6)
         for name, t in vp_schedule(K).items():
             self.register_buffer(name, t)
 
@@ -346,14 +346,14 @@ def train(args: Args) -> dict:
     qf_target = copy.deepcopy(qf)  # SAC has no target actor
     for p in qf_target.parameters():
         p.requires_grad_(False)
-    q_optimizer = torch.optim.Adam(qf.parameters(), lr=args.q_lr)
-    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.policy_lr)
+    q_optimizer = torch.optim.Adam(qf.parameters(), lr=args.q_lr, foreach=True)
+    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.policy_lr, foreach=True)
 
     # Automatic entropy tuning: one temperature per entropy term, each with its own target
     target_loc = args.target_entropy_loc_scale * float(np.log(N))
     log_alpha_loc = torch.tensor(float(np.log(args.alpha_loc)), device=device, requires_grad=True)
     log_alpha_m = torch.tensor(float(np.log(args.alpha_m)), device=device, requires_grad=True)
-    a_optimizer = torch.optim.Adam([log_alpha_loc, log_alpha_m], lr=args.alpha_lr)
+    a_optimizer = torch.optim.Adam([log_alpha_loc, log_alpha_m], lr=args.alpha_lr, foreach=True)
     run.banner(actor.backbone, f"K = {args.diffusion_steps} denoising steps")
 
     def policy(points, flow, rng):  # what evaluation runs: rng None the deterministic policy, else a sample
@@ -466,9 +466,10 @@ def train(args: Args) -> dict:
                 record["alpha_loc"], record["alpha_m"] = alpha_loc, alpha_m
 
             if update % args.target_network_frequency == 0:  # Polyak averaging
-                with torch.no_grad():
-                    for param, target_param in zip(qf.parameters(), qf_target.parameters()):
-                        target_param.data.mul_(1 - args.tau).add_(args.tau * param.data)
+                with torch.no_grad():  # theta' <- (1 - tau) theta' + tau theta, all tensors in one call each
+                    targets = list(qf_target.parameters())
+                    torch._foreach_mul_(targets, 1 - args.tau)
+                    torch._foreach_add_(targets, torch._foreach_mul(list(qf.parameters()), args.tau))
             run.log(record)
 
         run.end_step()  # charts, evaluation, checkpoint

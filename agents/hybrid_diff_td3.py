@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from nonprehensile_rl.blocks import Mish, SinusoidalPosEmb
+from nonprehensile_rl.blocks import Linear, Mish, SinusoidalPosEmb
 from nonprehensile_rl.cli import RunArgs, main
 from nonprehensile_rl.envs import to_tensor
 from nonprehensile_rl.pointnet import Backbone, Head, cloud_geometry
@@ -137,15 +137,15 @@ class DiffusionMotion(nn.Module):
     def __init__(self, feature_dim: int, widths: tuple[int, ...], K: int, chain_noise: bool = True):
         super().__init__()
         self.K, self.chain_noise = K, chain_noise
-        self.time_mlp = nn.Sequential(SinusoidalPosEmb(16), nn.Linear(16, 32), Mish(), nn.Linear(32, 16))
-        self.cond = nn.Linear(feature_dim, widths[0])  # the f part of the first layer (with its bias)
-        self.inp_x = nn.Linear(3, widths[0], bias=False)  # the a^k part
-        self.inp_t = nn.Linear(16, widths[0], bias=False)  # the emb(k) part
+        self.time_mlp = nn.Sequential(SinusoidalPosEmb(16), Linear(16, 32), Mish(), Linear(32, 16))
+        self.cond = Linear(feature_dim, widths[0])  # the f part of the first layer (with its bias)
+        self.inp_x = Linear(3, widths[0], bias=False)  # the a^k part
+        self.inp_t = Linear(16, widths[0], bias=False)  # the emb(k) part
         layers: list[nn.Module] = [Mish()]
         for i in range(len(widths) - 1):
-            layers += [nn.Linear(widths[i], widths[i + 1]), Mish()]
+            layers += [Linear(widths[i], widths[i + 1]), Mish()]
         self.mid = nn.Sequential(*layers)
-        self.out = nn.Linear(widths[-1], 3)
+        self.out = Linear(widths[-1], 3)
         for name, t in vp_schedule(K).items():
             self.register_buffer(name, t)
 
@@ -272,8 +272,8 @@ def train(args: Args) -> dict:
     actor_target, qf_target = copy.deepcopy(actor), copy.deepcopy(qf)
     for p in (*actor_target.parameters(), *qf_target.parameters()):
         p.requires_grad_(False)
-    q_optimizer = torch.optim.Adam(qf.parameters(), lr=args.q_lr)
-    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.policy_lr)
+    q_optimizer = torch.optim.Adam(qf.parameters(), lr=args.q_lr, foreach=True)
+    actor_optimizer = torch.optim.Adam(actor.parameters(), lr=args.policy_lr, foreach=True)
     run.banner(actor.backbone, f"K = {args.diffusion_steps} denoising steps")
 
     def policy(points, flow, rng):  # what evaluation runs: rng None the deterministic rule, else the explored one
@@ -357,11 +357,13 @@ def train(args: Args) -> dict:
                 record["location_entropy"] = -(weights * torch.log(weights + 1e-12)).sum(-1).mean().item()
 
             if update % args.target_network_frequency == 0:  # Polyak averaging
-                with torch.no_grad():
-                    for param, target_param in zip(qf.parameters(), qf_target.parameters()):
-                        target_param.data.mul_(1 - args.tau).add_(args.tau * param.data)
-                    for param, target_param in zip(actor.parameters(), actor_target.parameters()):
-                        target_param.data.mul_(1 - args.tau).add_(args.tau * param.data)
+                with torch.no_grad():  # theta' <- (1 - tau) theta' + tau theta, all tensors in one call each
+                    targets = list(qf_target.parameters())
+                    torch._foreach_mul_(targets, 1 - args.tau)
+                    torch._foreach_add_(targets, torch._foreach_mul(list(qf.parameters()), args.tau))
+                    targets = list(actor_target.parameters())
+                    torch._foreach_mul_(targets, 1 - args.tau)
+                    torch._foreach_add_(targets, torch._foreach_mul(list(actor.parameters()), args.tau))
             run.log(record)
 
         run.end_step()  # charts, evaluation, checkpoint

@@ -505,7 +505,7 @@ GROUPS = (
     ("What a poke can do", ("soak", "primitive", "primitive_categories_procedural44", "primitive_0.2.0",
                             "primitive_categories_procedural44_0.2.0"), ()),
     ("Speed", ("env_speed", "env_speed_0.2.0", "policy_speed_bf16", "policy_speed_fp32", "agent_speed",
-               "network_speed", "object_library"), ()),
+               "network_speed", "learner_speed", "object_library"), ()),
 )
 
 
