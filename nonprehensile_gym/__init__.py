@@ -22,7 +22,7 @@ Modules, in the direction data flows:
 
 from nonprehensile_gym.registration import ENV_IDS, register_envs
 
-__version__ = "0.3.0"
+__version__ = "0.3.1"
 
 register_envs()
 

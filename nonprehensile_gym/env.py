@@ -159,6 +159,9 @@ class PoseAlign6DEnv(gym.Env):
     adapter's own.
 
     ## Version History
+    - v0 (package 0.3.1): a sampled goal must stay at rest for 1 s (was 0.2 s), checked again
+      after it settles: under the implicit integrator objects lying on a curved face roll on
+      slowly, and 43 of 200 planar goals had not been at rest; 6D goals are unchanged (0 of 200).
     - v0 (package 0.3.0): physics only, so episodes differ from 0.2.0. MuJoCo's implicit
       integrator (``contact.INTEGRATOR``) instead of semi-implicit Euler, whose explicit
       gyroscopic term blew up thin light objects spinning fast (the marker at scale 0.8

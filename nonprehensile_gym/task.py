@@ -59,12 +59,18 @@ WALL_MARGIN = 0.03
 DROP_CLEARANCE = 0.005
 """A random initial pose starts with the bounding sphere this far above the floor, m."""
 
-GOAL_REST_TIME = 0.2
-"""A sampled goal pose is simulated this long (s) to check it is at rest."""
+GOAL_REST_TIME = 1.0
+"""A sampled goal pose is simulated this long (s) to check it is at rest. 0.2 s let a bottle
+lying on its side pass while it had begun to roll (4 deg in 1 s under the implicit
+integrator, which damps a slow roll less than Euler did)."""
 
 GOAL_REST_TOLERANCE = (2e-3, np.deg2rad(2.0))
 """A goal that moves more than this (m, rad) in ``GOAL_REST_TIME`` is replaced by where
 it settles."""
+
+GOAL_REST_ROUNDS = 3
+"""A goal that moved is settled and checked again, at most this many times (a rocking object
+can come to a stop mid-swing)."""
 
 MAX_GOAL_TRIES = 20
 """Goals are re-drawn (up to this many times) while the episode would start solved."""
@@ -302,13 +308,16 @@ class PoseAlignTask:
 
     def _rested(self, position, quat):
         """Simulate the object alone at the goal pose for ``GOAL_REST_TIME``; if it moves,
-        the goal is where it has come to rest. The physics state is restored afterwards."""
+        the goal is where it has come to rest, checked the same way again (``GOAL_REST_ROUNDS``).
+        The physics state is restored afterwards."""
         physics = self.physics
         saved = physics.save_state()
-        physics.set_object_pose(position, quat)
-        physics.simulate(round(GOAL_REST_TIME / TIMESTEP))
-        moved = np.linalg.norm(physics.object_position() - position)
-        if moved > GOAL_REST_TOLERANCE[0] or rotation_angle(physics.object_quaternion(), quat) > GOAL_REST_TOLERANCE[1]:
+        for _ in range(GOAL_REST_ROUNDS):
+            physics.set_object_pose(position, quat)
+            physics.simulate(round(GOAL_REST_TIME / TIMESTEP))
+            moved = np.linalg.norm(physics.object_position() - position)
+            if moved <= GOAL_REST_TOLERANCE[0] and rotation_angle(physics.object_quaternion(), quat) <= GOAL_REST_TOLERANCE[1]:
+                break
             settle(physics, self.config.poke_params)
             position, quat = physics.object_position(), physics.object_quaternion()
         physics.restore_state(saved)
