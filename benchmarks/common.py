@@ -98,7 +98,10 @@ def read_ledger(path: Path, env_id: str) -> dict:
 
 def write_ledger(path: Path, book: dict) -> None:
     """Write a ledger as ``read_ledger`` reads it: the fields other than ``runs`` on the first line,
-    then one run per line, so that the diff of a committed ledger names the runs it changed."""
+    then one run per line, so that the diff of a committed ledger names the runs it changed. A book
+    without a ``package_version`` gets this package's, the physics its figures were measured on."""
+    if "package_version" not in book:
+        book = {"package_version": package_version(), **book}
     fields = "".join(f"{json.dumps(k)}: {json.dumps(v)}, " for k, v in book.items() if k != "runs")
     runs = ",\n".join(json.dumps(r) for r in book["runs"])
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -88,16 +88,22 @@ def test_the_ledger_keeps_finished_runs_whose_folders_are_gone_and_plots_like_th
 
 def test_a_ledger_is_written_a_run_per_line_and_read_back_for_its_task_only(tmp_path):
     """benchmarks/common.py's ledger format, shared by learning.py and final_eval.py: what is
-    written reads back equal, each run is one line (a diff names the runs), an absent file is an
-    empty ledger, and another task's file is a ValueError naming env_id."""
+    written reads back equal (with this package's version where the book names none), each run is
+    one line (a diff names the runs), an absent file is an empty ledger, and another task's file is a
+    ValueError naming env_id."""
+    import nonprehensile_gym
+
+    version = nonprehensile_gym.__version__
     path = tmp_path / "results" / "learning_Env-v0.json"
     assert read_ledger(path, "Env-v0") == {"env_id": "Env-v0", "runs": []}
     write_ledger(path, {"env_id": "Env-v0", "runs": []})
-    assert read_ledger(path, "Env-v0") == {"env_id": "Env-v0", "runs": []}
+    assert read_ledger(path, "Env-v0") == {"package_version": version, "env_id": "Env-v0", "runs": []}
+    write_ledger(path, {"env_id": "Env-v0", "package_version": "0.1.0", "runs": []})
+    assert read_ledger(path, "Env-v0")["package_version"] == "0.1.0"  # a book's own version is kept
     runs = [{"agent": "hysac", "seed": s, "eval_success": [[5000, 0.1 * s]]} for s in (1, 2, 3)]
     book = {"env_id": "Env-v0", "random_policy": {"success": 0.06, "episodes": 100}, "runs": runs}
     write_ledger(path, book)
-    assert read_ledger(path, "Env-v0") == book
+    assert read_ledger(path, "Env-v0") == {"package_version": version, **book}
     lines = path.read_text().splitlines()
     assert len(lines) == 1 + len(runs) + 1 and all(json.loads(x.rstrip(","))["seed"] == s
                                                     for x, s in zip(lines[1:-1], (1, 2, 3)))  # fmt: skip
