@@ -23,6 +23,7 @@ import ast
 import contextlib
 import hashlib
 import json
+import multiprocessing
 import os
 import tempfile
 import time
@@ -106,6 +107,17 @@ def write_ledger(path: Path, book: dict) -> None:
     runs = ",\n".join(json.dumps(r) for r in book["runs"])
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(f'{{{fields}"runs": [\n{runs}\n]}}\n')
+
+
+@contextlib.contextmanager
+def process_map(fn, jobs: list, processes: int) -> Iterator:
+    """``fn`` over ``jobs``, results in job order: in this process (``processes`` <= 1) or in that many
+    spawned worker processes, which end with the block."""
+    if processes > 1:
+        with multiprocessing.get_context("spawn").Pool(processes) as pool:
+            yield pool.imap(fn, jobs)
+    else:
+        yield map(fn, jobs)
 
 
 def package_version() -> str:

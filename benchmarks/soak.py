@@ -41,8 +41,6 @@ gives the same episodes as the full run.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import multiprocessing
 import os
 import sys
 import time
@@ -51,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import cpu_name, write_ledger
+from benchmarks.common import cpu_name, process_map, write_ledger
 from benchmarks.primitive import _Monitor, draw_poke
 
 FAMILIES = ("random", "pusher")
@@ -214,12 +212,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     start = time.perf_counter()
     cells: list[dict] = []
-    with contextlib.ExitStack() as stack:
-        if args.jobs > 1:
-            pool = stack.enter_context(multiprocessing.get_context("spawn").Pool(args.jobs))
-            results = pool.imap(soak_object, jobs)
-        else:
-            results = map(soak_object, jobs)
+    with process_map(soak_object, jobs, args.jobs) as results:
         for k, rows in enumerate(results, 1):
             cells += rows
             c = summarize(rows, ("object",))[(rows[0]["object"],)]

@@ -45,9 +45,7 @@ those and on the others.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import multiprocessing
 import os
 import platform
 import subprocess
@@ -58,6 +56,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+
+from benchmarks.common import process_map
 
 REPO = Path(__file__).resolve().parents[1]
 MAX_POKES = 10
@@ -274,12 +274,7 @@ def main() -> None:
         jobs = [(s, planner, args.camera_resolution, args.num_points) for s in specs]
         start = time.perf_counter()
         done = []
-        with contextlib.ExitStack() as stack:
-            if args.jobs > 1:
-                pool = stack.enter_context(multiprocessing.get_context("spawn").Pool(args.jobs))
-                results = pool.imap(run_episode, jobs)
-            else:
-                results = map(run_episode, jobs)
+        with process_map(run_episode, jobs, args.jobs) as results:
             for r in results:  # progress on stderr, so that a long run can be watched (and cut short)
                 done.append(r)
                 print(f"[{task} {len(done)}/{len(jobs)}] {r.object} seed {r.seed}: solved {r.solved} in "

@@ -225,16 +225,8 @@ class PoseAlignPhysics(dm_mujoco.Physics):
         """Deepest current penetrations (after the last forward or step), m, >= 0:
         (finger-object, object-bin), the bin being the floor and wall planes. Read from
         MuJoCo's signed contact distances (negative = overlap)."""
-        d = self.raw_data
-        n = d.ncon
-        if n == 0:
-            return 0.0, 0.0
-        pair = self._contact_pairs()
-        depth = -d.contact.dist[:n]
-        finger = depth[pair == _FINGER * _OBJECT_PART]
-        floor = depth[pair == _OBJECT_PART * _BIN_PLANE]
-        return (max(0.0, float(finger.max())) if len(finger) else 0.0,
-                max(0.0, float(floor.max())) if len(floor) else 0.0)  # fmt: skip
+        finger, floor, _ = self.contact_summary()
+        return finger, floor
 
     def contact_summary(self) -> tuple[float, float, bool]:
         """``contact_penetrations()`` and ``fingers_touch_object()`` in one pass over the
@@ -244,7 +236,7 @@ class PoseAlignPhysics(dm_mujoco.Physics):
         n = d.ncon
         if n == 0:
             return 0.0, 0.0, False
-        pair = self._contact_kinds[d.contact.geom1[:n]] * self._contact_kinds[d.contact.geom2[:n]]
+        pair = self._contact_pairs()
         depth = -d.contact.dist[:n]
         finger, floor = pair == _FINGER * _OBJECT_PART, pair == _OBJECT_PART * _BIN_PLANE
         touching = bool(finger.any())

@@ -12,6 +12,7 @@ import torch
 
 from nonprehensile_gym.geometry import final_tilt_deg
 from nonprehensile_gym.objects import load_object_set
+from nonprehensile_gym.policies import POLICY_STREAM
 from nonprehensile_gym.registration import ENV_IDS
 from nonprehensile_rl.envs import env_kwargs, to_tensor
 
@@ -34,10 +35,10 @@ def read_protocol(path: str | Path) -> dict[str, list[tuple[str, int]]]:
     return {split: [(str(name), int(seed)) for name, seed in rows] for split, rows in episodes.items()}
 
 
-POLICY_STREAM = 1
-"""The spawn key of an episode's policy stream: the env draws from ``SeedSequence(seed)`` (Gymnasium's
-``reset(seed=seed)``), the policy from ``SeedSequence(seed, spawn_key=(POLICY_STREAM,))``, a branch
-that shares no bits with it."""
+# POLICY_STREAM (nonprehensile_gym.policies, whose scripted evaluation draws from the same branch) is
+# the spawn key of an episode's policy stream: the env draws from SeedSequence(seed) (Gymnasium's
+# reset(seed=seed)), the policy from SeedSequence(seed, spawn_key=(POLICY_STREAM,)), a branch that
+# shares no bits with it.
 POLICY_STREAMS = "SeedSequence(reset seed, spawn_key=(1,)).spawn(2): numpy, torch"
 """The rule ``policy_streams`` applies, recorded with every evaluation that draws from it: an
 evaluation made under another rule is not reused."""

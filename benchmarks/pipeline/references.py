@@ -4,7 +4,6 @@ that made them, and the protocol's episode table (category, face change, start t
 
 from __future__ import annotations
 
-import contextlib
 import sys
 import time
 
@@ -117,15 +116,10 @@ def cached_episodes(row: dict | None, config: dict) -> dict[tuple, dict]:
 def run_references(jobs: list[tuple], workers: int) -> list[dict]:
     """reference_episode of every job, in order, in ``workers`` processes (1: this one); progress on
     stderr."""
-    import multiprocessing
+    from benchmarks.common import process_map
 
     done = []
-    with contextlib.ExitStack() as stack:
-        if workers > 1 and len(jobs) > 1:
-            pool = stack.enter_context(multiprocessing.get_context("spawn").Pool(min(workers, len(jobs))))
-            results = pool.imap(reference_episode, jobs)
-        else:
-            results = map(reference_episode, jobs)
+    with process_map(reference_episode, jobs, min(workers, len(jobs))) as results:
         for r in results:
             done.append(r)
             print(f"[{jobs[0][0]} {len(done)}/{len(jobs)}] {r['split']} {r['object']} seed {r['seed']}: "
